@@ -1,0 +1,46 @@
+"""residual-bench: residual RL under hidden actuator drift.
+
+Public API (see DESIGN.md)::
+
+    import residual_bench as rb
+    rb.list_tasks()
+    plant = rb.load("hopper/nonlinear", seed=0)
+    env = rb.load_residual("hopper/nonlinear", seed=0, expert=None, alpha=None)
+    plant.privileged_info()
+"""
+
+from residual_bench.registry import list_suites, list_tasks, resolve, suite
+
+__version__ = "0.1.0"
+BENCHMARK_VERSION = "v1"
+
+
+def _check_seed(seed):
+    import numpy as np
+
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    return int(seed)
+
+
+def load(task_id, seed=0, **overrides):
+    """The plant for ``task_id``: a ``dm_env.Environment`` whose actions are commands u.
+
+    ``overrides`` replace the task table's parameters (e.g. ``delay=2``) and are
+    validated against the keys that task uses.
+    """
+    from residual_bench.envs import build_plant
+
+    return build_plant(resolve(task_id, **overrides), _check_seed(seed))
+
+
+def load_residual(task_id, seed=0, expert=None, alpha=None, **overrides):
+    """The residual environment around the plant of ``task_id`` and a frozen expert.
+
+    ``expert=None`` uses the shipped expert for the task's env; ``alpha=None``
+    uses the standard 0.3.
+    """
+    from residual_bench.residual import ResidualEnv
+
+    plant = load(task_id, seed=seed, **overrides)
+    return ResidualEnv(plant, expert=expert, alpha=alpha)

@@ -1,0 +1,1 @@
+"""Installed copies of the top-level tasks/, agents/ and leaderboard/ folders."""

@@ -1,0 +1,121 @@
+"""The SAC learner: one jitted update of critics, actor and temperature.
+
+As in Acme's ``sac/learning.py``: the three losses are computed from the same
+(pre-update) parameters, each optimiser steps its own parameters, then the
+target critics move by Polyak averaging with rate ``tau``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from residual_bench.agents.sac import networks as nets
+from residual_bench.agents.specs import Learner
+
+
+class TrainingState(NamedTuple):
+    policy_params: Any
+    q_params: Any
+    target_q_params: Any
+    log_alpha: Any
+    policy_opt: Any
+    q_opt: Any
+    alpha_opt: Any
+    key: Any
+    steps: Any
+
+
+def make_update(networks, config, target_entropy):
+    policy, critic = networks.policy, networks.critic
+    opt_p = optax.adam(config.learning_rate)
+    opt_q = optax.adam(config.critic_learning_rate or config.learning_rate)
+    opt_a = optax.adam(config.temperature_learning_rate or config.learning_rate)
+
+    def alpha_loss(log_alpha, policy_params, obs, key):
+        loc, scale = policy.apply(policy_params, obs)
+        _, log_prob = nets.sample_and_log_prob(loc, scale, key)
+        return jnp.mean(jnp.exp(log_alpha) * jax.lax.stop_gradient(-log_prob - target_entropy))
+
+    def critic_loss(q_params, policy_params, target_q_params, alpha, batch, key):
+        q = critic.apply(q_params, batch.observation, batch.action)
+        loc, scale = policy.apply(policy_params, batch.next_observation)
+        next_a, next_logp = nets.sample_and_log_prob(loc, scale, key)
+        next_q = critic.apply(target_q_params, batch.next_observation, next_a)
+        next_v = jnp.min(next_q, axis=-1) - alpha * next_logp
+        target = jax.lax.stop_gradient(
+            batch.reward * config.reward_scale + batch.discount * config.discount * next_v)
+        err = q - target[:, None]
+        return 0.5 * jnp.mean(jnp.square(err)), jnp.mean(q)
+
+    def actor_loss(policy_params, q_params, alpha, obs, key):
+        loc, scale = policy.apply(policy_params, obs)
+        a, logp = nets.sample_and_log_prob(loc, scale, key)
+        q = jnp.min(critic.apply(q_params, obs, a), axis=-1)
+        return jnp.mean(alpha * logp - q), -jnp.mean(logp)
+
+    def update(state: TrainingState, batch):
+        key, k_alpha, k_critic, k_actor = jax.random.split(state.key, 4)
+        alpha = jnp.exp(state.log_alpha)
+        a_loss, a_grad = jax.value_and_grad(alpha_loss)(state.log_alpha, state.policy_params,
+                                                        batch.observation, k_alpha)
+        (c_loss, q_mean), c_grad = jax.value_and_grad(critic_loss, has_aux=True)(
+            state.q_params, state.policy_params, state.target_q_params, alpha, batch, k_critic)
+        (p_loss, entropy), p_grad = jax.value_and_grad(actor_loss, has_aux=True)(
+            state.policy_params, state.q_params, alpha, batch.observation, k_actor)
+        upd, alpha_opt = opt_a.update(a_grad, state.alpha_opt)
+        log_alpha = optax.apply_updates(state.log_alpha, upd)
+        upd, q_opt = opt_q.update(c_grad, state.q_opt)
+        q_params = optax.apply_updates(state.q_params, upd)
+        upd, policy_opt = opt_p.update(p_grad, state.policy_opt)
+        policy_params = optax.apply_updates(state.policy_params, upd)
+        target = optax.incremental_update(q_params, state.target_q_params, config.tau)
+        new = TrainingState(policy_params, q_params, target, log_alpha, policy_opt, q_opt,
+                            alpha_opt, key, state.steps + 1)
+        metrics = {"critic_loss": c_loss, "actor_loss": p_loss, "alpha_loss": a_loss,
+                   "alpha": alpha, "entropy": entropy, "q_mean": q_mean}
+        return new, metrics
+
+    def init(key, dummy_obs):
+        k_net, key = jax.random.split(key)
+        p, q = networks.init(k_net, dummy_obs)
+        log_alpha = jnp.asarray(np.log(config.init_temperature), jnp.float32)
+        return TrainingState(p, q, q, log_alpha, opt_p.init(p), opt_q.init(q), opt_a.init(log_alpha),
+                             key, jnp.zeros((), jnp.int32))
+
+    return init, update
+
+
+class SACLearner(Learner):
+    """Pulls batches from a replay buffer and applies the jitted update."""
+
+    def __init__(self, networks, config, replay, key, dummy_obs, target_entropy=None):
+        self.networks, self.config, self.replay = networks, config, replay
+        if target_entropy is None:
+            target_entropy = (config.target_entropy if config.target_entropy is not None
+                              else -float(networks.action_dim))
+        init, update = make_update(networks, config, target_entropy)
+        self._update = jax.jit(update)
+        self.state = init(key, dummy_obs)
+        self.metrics = {}
+
+    def step(self):
+        batch = self.replay.sample(self.config.batch_size)
+        self.state, self.metrics = self._update(self.state, batch)
+
+    def get_variables(self, names):
+        table = {"policy": self.state.policy_params, "critic": self.state.q_params,
+                 "target_critic": self.state.target_q_params, "log_alpha": self.state.log_alpha}
+        unknown = [n for n in names if n not in table]
+        if unknown:
+            raise ValueError(f"unknown variable names {unknown}; allowed: {sorted(table)}")
+        return [table[n] for n in names]
+
+    @property
+    def num_steps(self):
+        return int(self.state.steps)

@@ -1,0 +1,116 @@
+"""SAC networks in flax: a tanh-Gaussian policy and two critics.
+
+Both take the observation pytree (a dict of arrays with a leading batch axis)
+through an *encoder* module first. The default :class:`FlatEncoder`
+concatenates the selected observation entries; representations with tensor
+features plug in CNN or recurrent encoders (``residual_bench.features``).
+
+The policy's distribution is built with tensorflow-probability's JAX substrate,
+as Acme's ``NormalTanhDistribution``: ``a = tanh(x)``, ``x ~ N(loc, scale)``,
+``scale = softplus(.) + min_scale``.
+"""
+
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import tensorflow_probability.substrates.jax as tfp
+
+tfd = tfp.distributions
+tfb = tfp.bijectors
+
+
+class FlatEncoder(nn.Module):
+    """Concatenate the observation entries named in ``keys`` (all, sorted, if None)."""
+
+    keys: Optional[Sequence[str]] = None
+
+    @nn.compact
+    def __call__(self, obs):
+        if isinstance(obs, dict):
+            keys = self.keys if self.keys is not None else sorted(obs)
+            leaves = [obs[k] for k in keys]
+        else:
+            leaves = [obs]
+        batch = leaves[0].shape[:-1] if leaves[0].ndim >= 1 else ()
+        flat = [jnp.reshape(x, x.shape[:len(batch)] + (-1,)) if x.ndim > len(batch) else x[..., None]
+                for x in leaves]
+        return jnp.concatenate([f.astype(jnp.float32) for f in flat], axis=-1)
+
+
+class MLP(nn.Module):
+    sizes: Sequence[int]
+
+    @nn.compact
+    def __call__(self, x):
+        for s in self.sizes:
+            x = nn.relu(nn.Dense(s, kernel_init=nn.initializers.variance_scaling(1.0, "fan_in", "uniform"))(x))
+        return x
+
+
+class Policy(nn.Module):
+    action_dim: int
+    hidden_sizes: Sequence[int] = (256, 256)
+    encoder: nn.Module = FlatEncoder()
+    zero_init_last: bool = False
+    min_scale: float = 1e-3
+
+    @nn.compact
+    def __call__(self, obs):
+        h = MLP(self.hidden_sizes)(self.encoder(obs))
+        init = (nn.initializers.zeros if self.zero_init_last
+                else nn.initializers.variance_scaling(1.0, "fan_in", "uniform"))
+        loc = nn.Dense(self.action_dim, kernel_init=init)(h)
+        scale = nn.Dense(self.action_dim, kernel_init=init)(h)
+        return loc, jax.nn.softplus(scale) + self.min_scale
+
+
+class DoubleCritic(nn.Module):
+    hidden_sizes: Sequence[int] = (256, 256)
+    encoder: nn.Module = FlatEncoder()
+
+    @nn.compact
+    def __call__(self, obs, action):
+        x = jnp.concatenate([self.encoder(obs), action.astype(jnp.float32)], axis=-1)
+        q1 = nn.Dense(1)(MLP(self.hidden_sizes, name="q1")(x))
+        q2 = nn.Dense(1)(MLP(self.hidden_sizes, name="q2")(x))
+        return jnp.concatenate([q1, q2], axis=-1)  # (..., 2)
+
+
+def tanh_normal(loc, scale):
+    """Acme's NormalTanhDistribution: a tfp TransformedDistribution."""
+    return tfd.Independent(tfd.TransformedDistribution(tfd.Normal(loc, scale), tfb.Tanh()),
+                           reinterpreted_batch_ndims=1)
+
+
+def sample_and_log_prob(loc, scale, key):
+    """Sample ``a = tanh(x)`` and its log-density, computed from ``x`` (stable at |a| -> 1)."""
+    base = tfd.Normal(loc, scale)
+    x = base.sample(seed=key)
+    log_prob = jnp.sum(base.log_prob(x) - tfb.Tanh().forward_log_det_jacobian(x, event_ndims=0), axis=-1)
+    return jnp.tanh(x), log_prob
+
+
+def mode(loc, scale):
+    """The deterministic evaluation action: tanh of the mean."""
+    return jnp.tanh(loc)
+
+
+class SACNetworks:
+    """Policy and critic modules plus their init functions."""
+
+    def __init__(self, action_dim, config, encoder=None, critic_encoder=None):
+        enc = encoder if encoder is not None else FlatEncoder()
+        cenc = critic_encoder if critic_encoder is not None else enc
+        self.action_dim = int(action_dim)
+        self.policy = Policy(self.action_dim, tuple(config.hidden_sizes), enc,
+                             config.zero_init_last, config.min_scale)
+        self.critic = DoubleCritic(tuple(config.critic_hidden_sizes or config.hidden_sizes), cenc)
+
+    def init(self, key, dummy_obs):
+        k1, k2 = jax.random.split(key)
+        dummy_act = jnp.zeros((1, self.action_dim), jnp.float32)
+        return self.policy.init(k1, dummy_obs), self.critic.init(k2, dummy_obs, dummy_act)

@@ -1,0 +1,188 @@
+"""Frozen experts: training (SAC on the clean plant) and loading the shipped ones.
+
+Shipped experts live in the package's ``agents/experts/<env>/``:
+``policy.msgpack`` (flax msgpack of the policy parameters), its
+``policy.msgpack.sha256`` and ``manifest.json`` (env, training steps, seed,
+config, sha256, clean return). ``load(env)`` verifies the sha256 before it
+deserialises anything.
+
+Retrain one with::
+
+    residual-bench train-expert hopper --steps 300000 --seed 0 --out runs/experts/hopper
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from residual_bench._resources import data_dir
+from residual_bench.agents import checkpoint
+from residual_bench.agents.sac import SACConfig
+from residual_bench.agents.sac.networks import SACNetworks
+
+ENVS = ("hopper", "walker2d", "ant")
+
+
+def _dims(env):
+    from residual_bench import load
+
+    p = load(f"{env}/clean")
+    return p.observation_spec()["observation"].shape[0], p.num_actuators
+
+
+class Expert:
+    """A frozen deterministic policy: numpy observation in, numpy action out."""
+
+    def __init__(self, env, params, config, manifest=None):
+        self.env = env
+        self.manifest = manifest or {}
+        obs_dim, act_dim = _dims(env)
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        networks = SACNetworks(act_dim, config)
+        policy = networks.policy
+
+        def act(p, o):
+            loc, _ = policy.apply(p, {"observation": o[None].astype(jnp.float32)})
+            return jnp.tanh(loc[0])
+
+        self._params = params
+        self._act = jax.jit(act)
+        self._act(params, np.zeros(obs_dim, np.float32)).block_until_ready()
+
+    def __call__(self, observation):
+        o = np.asarray(observation)
+        if o.shape != (self.obs_dim,):
+            raise ValueError(f"{self.env} expert: observation has shape {o.shape}, expected ({self.obs_dim},)")
+        return np.asarray(self._act(self._params, o.astype(np.float32)), dtype=np.float64)
+
+    @property
+    def params(self):
+        return self._params
+
+
+def expert_dir(env):
+    if env not in ENVS:
+        raise ValueError(f"unknown env {env!r}; allowed: {list(ENVS)}")
+    return data_dir("agents") / "experts" / env
+
+
+def _config_from(d):
+    d = dict(d)
+    for k in ("hidden_sizes", "critic_hidden_sizes"):
+        if d.get(k) is not None:
+            d[k] = tuple(d[k])
+    return SACConfig(**d)
+
+
+def load_from(directory, env=None):
+    """Load an expert from a folder holding manifest.json + policy.msgpack(.sha256)."""
+    directory = str(directory)
+    man_path = os.path.join(directory, "manifest.json")
+    if not os.path.exists(man_path):
+        raise FileNotFoundError(f"no expert manifest at {man_path}")
+    with open(man_path) as f:
+        manifest = json.load(f)
+    env = env or manifest["env"]
+    config = _config_from(manifest["config"])
+    path = os.path.join(directory, "policy.msgpack")
+    checkpoint.verify(path, manifest["sha256"])
+    checkpoint.verify(path)
+    obs_dim, act_dim = _dims(env)
+    template = SACNetworks(act_dim, config).policy.init(
+        jax.random.PRNGKey(0), {"observation": jnp.zeros((1, obs_dim), jnp.float32)})
+    params = checkpoint.restore(path, template, manifest["sha256"])
+    return Expert(env, params, config, manifest)
+
+
+_CACHE = {}
+
+
+def load(env):
+    """The shipped expert for ``env`` (hopper, walker2d, ant), sha256-verified."""
+    if env not in _CACHE:
+        _CACHE[env] = load_from(expert_dir(env), env)
+    return _CACHE[env]
+
+
+def evaluate_policy(env, policy, seeds=range(10), task="clean"):
+    """Undiscounted returns of ``policy`` (obs vector -> action) on seeds."""
+    from residual_bench import load as load_plant
+
+    returns = []
+    for s in seeds:
+        p = load_plant(f"{env}/{task}", seed=int(s))
+        ts = p.reset()
+        ret = 0.0
+        while not ts.last():
+            ts = p.step(policy(ts.observation["observation"]))
+            ret += ts.reward
+        returns.append(ret)
+    return np.asarray(returns)
+
+
+def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_every=25_000,
+          eval_episodes=5, log=print):
+    """Train an expert with SAC on ``<env>/clean``; checkpoint the best as it goes.
+
+    Writes into ``out``: ``log.csv`` (episode returns), ``evals.csv``,
+    ``policy.msgpack`` + sha256 + ``manifest.json`` for the best evaluation so
+    far (deterministic actions, ``eval_episodes`` seeds 1000..), and
+    ``last.msgpack`` (full learner state) for inspection.
+    """
+    from residual_bench import load as load_plant
+    from residual_bench.agents import EnvironmentLoop, make_environment_spec
+    from residual_bench.agents.sac import SACAgent
+
+    config = config or SACConfig()
+    os.makedirs(out, exist_ok=True)
+    plant = load_plant(f"{env}/clean", seed=seed)
+    agent = SACAgent(make_environment_spec(plant), config, seed=seed)
+    best = {"return": -np.inf}
+    t0 = time.time()
+    next_eval = [eval_every]
+    log_f = open(os.path.join(out, "log.csv"), "w", newline="")
+    log_w = csv.writer(log_f)
+    log_w.writerow(["steps", "episode", "return", "length", "wall_s"])
+    evals_f = open(os.path.join(out, "evals.csv"), "w", newline="")
+    evals_w = csv.writer(evals_f)
+    evals_w.writerow(["steps", "mean_return", "sd_return", "wall_s"])
+
+    def on_episode(r):
+        log_w.writerow([r["steps"], r["episodes"], f"{r['episode_return']:.2f}", r["episode_length"],
+                        f"{time.time() - t0:.1f}"])
+        log_f.flush()
+        if r["steps"] >= next_eval[0]:
+            next_eval[0] += eval_every
+            actor = agent.eval_actor()
+            rets = evaluate_policy(env, lambda o: actor.select_action({"observation": o}),
+                                   seeds=range(1000, 1000 + eval_episodes))
+            evals_w.writerow([r["steps"], f"{rets.mean():.2f}", f"{rets.std(ddof=1):.2f}",
+                              f"{time.time() - t0:.1f}"])
+            evals_f.flush()
+            log(f"[{env}] steps={r['steps']} eval={rets.mean():.1f}±{rets.std(ddof=1):.1f} "
+                f"alpha={float(agent.learner.metrics.get('alpha', np.nan)):.3f} wall={time.time() - t0:.0f}s")
+            if rets.mean() > best["return"]:
+                best.update({"return": float(rets.mean()), "steps": r["steps"]})
+                params = agent.learner.get_variables(["policy"])[0]
+                digest = checkpoint.save(os.path.join(out, "policy.msgpack"), params)
+                manifest = {"env": env, "training_steps": r["steps"], "seed": seed,
+                            "config": config.to_dict(), "sha256": digest,
+                            "selection_return": float(rets.mean()),
+                            "selection_seeds": [1000, 1000 + eval_episodes - 1],
+                            "algorithm": "SAC (residual_bench.agents.sac)"}
+                checkpoint.atomic_write(os.path.join(out, "manifest.json"),
+                                        json.dumps(manifest, indent=2).encode())
+            checkpoint.save(os.path.join(out, "last.msgpack"), agent.learner.state)
+
+    loop = EnvironmentLoop(plant, agent, logger=on_episode)
+    loop.run(num_steps=steps)
+    log_f.close()
+    evals_f.close()
+    return best
