@@ -210,6 +210,8 @@ class Actuator:
         if self.mode in ("mismatch", "stress"):
             d["gains"] = self._episode.gains.copy()
             d["biases"] = self._episode.biases.copy()
+        if self.mode == "stress":
+            d["noise_draws"] = self._episode.eps.copy()  # eps_t for t = 0..T, standard normal
         return d
 
     # -- stepping ------------------------------------------------------------

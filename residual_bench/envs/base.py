@@ -175,6 +175,8 @@ class LocomotionTask(control.Task):
 
     # -- hidden state, for tests and oracles -----------------------------------
     def privileged_info(self):
+        if self.init_qpos is None:
+            raise RuntimeError(f"{self.NAME}: privileged_info() before the first reset(); call reset() first")
         act = self._actuators[self._active]
         sched = self._schedules[self._active]
         info = {

@@ -1,0 +1,169 @@
+"""Hidden actuator modes through physics.control() and privileged_info()."""
+
+import numpy as np
+import pytest
+
+import residual_bench as rb
+from residual_bench.actuators import dead_zone_power
+
+ENVS = ("hopper", "walker2d", "ant")
+
+
+def drive(plant, n, seed=7, scale=0.3):
+    """Step ``n`` random commands (small, so episodes last); return (u, a, info) lists."""
+    rng = np.random.default_rng(seed)
+    plant.reset()
+    us, applied, infos = [], [], []
+    m = plant.num_actuators
+    for _ in range(n):
+        u = rng.uniform(-scale, scale, m)
+        ts = plant.step(u)
+        us.append(u)
+        applied.append(plant.physics.control().copy())
+        infos.append(plant.privileged_info())
+        if ts.last():
+            break
+    return np.array(us), np.array(applied), infos
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_delay_applies_exactly_u_t_minus_d(env):
+    d = 3
+    plant = rb.load(f"{env}/delay", seed=0, delay=d)
+    u, a, _ = drive(plant, 40)
+    assert np.array_equal(a[:d], np.zeros_like(a[:d]))
+    assert np.array_equal(a[d:], u[:-d])
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_mismatch_formula(env):
+    plant = rb.load(f"{env}/mismatch", seed=1)
+    u, a, infos = drive(plant, 30)
+    p = infos[0]["params"]
+    assert np.all((p["gains"] >= 0.5) & (p["gains"] <= 0.8)) and np.all(np.abs(p["biases"]) <= 0.15)
+    np.testing.assert_allclose(a, np.clip(p["gains"] * u + p["biases"], -1, 1), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_nonlinear_formula(env):
+    plant = rb.load(f"{env}/nonlinear", seed=1)
+    u, a, _ = drive(plant, 30, scale=0.9)
+    expect = np.sign(u) * 0.7 * (np.maximum(np.abs(u) - 0.15, 0) / 0.85) ** 2
+    np.testing.assert_allclose(a, expect, rtol=0, atol=1e-12)
+    assert np.all(a[np.abs(u) <= 0.15] == 0.0)  # dead zone
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_stress_formula_step_by_step(env):
+    plant = rb.load(f"{env}/stress", seed=2)
+    u, a, infos = drive(plant, 30)
+    p = infos[0]["params"]
+    d, beta, sigma = p["delay"], p["lag"], p["noise"]
+    prev = np.zeros(plant.num_actuators)
+    for t in range(len(u)):
+        ud = u[t - d] if t >= d else np.zeros_like(u[0])
+        x = dead_zone_power(p["gains"] * ud + p["biases"], p["dead_zone"], p["power"], p["scale"])
+        x = x + sigma * p["noise_draws"][t]
+        expect = np.clip(prev + beta * (x - prev), -1, 1)
+        np.testing.assert_allclose(a[t], expect, rtol=0, atol=1e-12, err_msg=f"step {t}")
+        prev = a[t]
+
+
+@pytest.mark.parametrize("mode", ["delay", "mismatch", "nonlinear", "stress"])
+def test_severity_zero_is_identity(mode):
+    for env in ENVS:
+        plant = rb.load(f"{env}/{mode}", seed=3, severity=0.0)
+        u, a, infos = drive(plant, 25)
+        assert np.array_equal(a, np.clip(u, -1, 1)), (env, mode)
+        assert all(i["severity"] == 0.0 for i in infos)
+
+
+def test_intermediate_severity_interpolates():
+    lam = 0.5
+    plant = rb.load("walker2d/mismatch", seed=4, severity=lam)
+    u, a, infos = drive(plant, 10)
+    p = infos[0]["params"]
+    np.testing.assert_allclose(a, (1 + lam * (p["gains"] - 1)) * u + lam * p["biases"], atol=1e-12)
+    plant = rb.load("walker2d/delay", seed=4, severity=lam, delay=4)  # round(0.5 * 4) = 2
+    u, a, _ = drive(plant, 10)
+    assert np.array_equal(a[2:], u[:-2])
+
+
+def test_ramp_severity_nondecreasing_and_reaches_one():
+    plant = rb.load("ant/ramp-mismatch", seed=0, ramp_steps=50)
+    _, _, infos = drive(plant, 80, scale=0.05)
+    lam = [i["severity"] for i in infos]
+    assert len(lam) == 80
+    assert lam[0] == 0.0 and all(b >= a for a, b in zip(lam, lam[1:]))
+    assert lam[49] == pytest.approx(49 / 50) and lam[50] == 1.0 and lam[-1] == 1.0
+
+
+def test_switch_flips_exactly_at_t_s():
+    plant = rb.load("walker2d/switch-delay", seed=5, switch_low=20, switch_high=40, delay=2)
+    u, a, infos = drive(plant, 60, scale=0.1)
+    ts_ = infos[0]["switch_step"]
+    assert 20 <= ts_ <= 40 and all(i["switch_step"] == ts_ for i in infos)
+    lam = np.array([i["severity"] for i in infos])
+    assert np.all(lam[:ts_] == 0.0) and np.all(lam[ts_:] == 1.0)
+    assert np.array_equal(a[:ts_], u[:ts_])
+    assert np.array_equal(a[ts_:], u[ts_ - 2:len(u) - 2])
+
+
+def test_switch_step_drawn_per_episode_in_range():
+    plant = rb.load("hopper/switch-mismatch", seed=0)
+    seen = set()
+    for _ in range(8):
+        plant.reset()
+        seen.add(plant.privileged_info()["switch_step"])
+    assert len(seen) > 1 and all(200 <= s <= 600 for s in seen)
+
+
+def test_same_seed_same_episodes_different_seed_differs():
+    def run(seed):
+        plant = rb.load("ant/stress", seed=seed)
+        out = []
+        for _ in range(2):  # two episodes: per-episode draws must reproduce too
+            u, a, infos = drive(plant, 15)
+            out.append((a, infos[0]["params"]["gains"]))
+        return out
+
+    r0, r0b, r1 = run(0), run(0), run(1)
+    for (a, g), (b, h) in zip(r0, r0b):
+        assert np.array_equal(a, b) and np.array_equal(g, h)
+    assert not np.array_equal(r0[0][1], r1[0][1])
+    assert not np.array_equal(r0[0][1], r0[1][1])  # new gains each episode
+
+
+def test_actuator_state_resets_with_episode():
+    plant = rb.load("hopper/delay", seed=0)
+    drive(plant, 10)
+    u, a, _ = drive(plant, 5)  # a new episode: zeros again before the first command arrives
+    assert np.array_equal(a[:3], np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_hidden_mode_never_reaches_the_agent(env):
+    ids = [f"{env}/{n}" for n in ("clean", "delay", "mismatch", "nonlinear", "stress", "switch-stress",
+                                  "ramp-delay", "train-mixed")]
+    plants = [rb.load(t, seed=11) for t in ids]
+    specs = {repr(p.observation_spec()) for p in plants}
+    assert len(specs) == 1
+    assert len({repr((p.action_spec(), p.reward_spec(), p.discount_spec())) for p in plants}) == 1
+    firsts = [p.reset() for p in plants]
+    for ts in firsts:
+        assert list(ts.observation) == ["observation"]
+        assert np.array_equal(ts.observation["observation"], firsts[0].observation["observation"])
+
+
+def test_switch_trajectory_equals_clean_until_switch():
+    """Before t_s nothing about the mode is observable: obs, reward, discount match clean."""
+    clean = rb.load("hopper/clean", seed=9)
+    sw = rb.load("hopper/switch-stress", seed=9, switch_low=30, switch_high=30)
+    rng = np.random.default_rng(0)
+    tc, tsw = clean.reset(), sw.reset()
+    for t in range(40):
+        u = rng.uniform(-0.2, 0.2, 3)
+        tc, tsw = clean.step(u), sw.step(u)
+        same = (np.array_equal(tc.observation["observation"], tsw.observation["observation"])
+                and tc.reward == tsw.reward and tc.discount == tsw.discount)
+        assert same == (t < 30), t

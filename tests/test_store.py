@@ -1,0 +1,332 @@
+"""Tests for residual_bench.protocol.store."""
+
+import math
+import sqlite3
+
+import pytest
+
+from residual_bench.protocol.store import (
+    SCHEMA_VERSION,
+    ResultsStore,
+    RunAlreadyRecordedError,
+    run_id_for,
+)
+
+
+def make_run(seed=0, entry="sac_residual", **kw):
+    run = dict(entry=entry, env="reach", mixture="drift_mix_a", representation="state",
+               seed=seed, budget="100k", benchmark_version="0.1.0",
+               code_version="abc123", checksums={"policy.pt": "ff" * 32})
+    run.update(kw)
+    return run
+
+
+def make_episodes(tasks=("t0", "t1"), seeds=(0, 1, 2), offset=0.0):
+    return [dict(task=t, eval_seed=s, return_residual=10.0 + s + offset,
+                 return_expert=9.5 + 0.1 * s)
+            for t in tasks for s in seeds]
+
+
+def rid(run):
+    return run_id_for(*(run[k] for k in ("entry", "env", "mixture", "representation",
+                                          "seed", "budget", "benchmark_version")))
+
+
+def counts(store):
+    c = store._conn
+    return (c.execute("SELECT COUNT(*) FROM runs").fetchone()[0],
+            c.execute("SELECT COUNT(*) FROM episodes").fetchone()[0])
+
+
+@pytest.fixture
+def store():
+    s = ResultsStore(":memory:")
+    yield s
+    s.close()
+
+
+# --------------------------------------------------------------------------- ids
+
+def test_run_id_deterministic_and_distinct():
+    a = run_id_for("e", "env", "m", "state", 0, "100k", "0.1.0")
+    assert a == run_id_for("e", "env", "m", "state", 0, "100k", "0.1.0")
+    assert len(a) == 16 and int(a, 16) >= 0
+    assert a != run_id_for("e", "env", "m", "state", 1, "100k", "0.1.0")
+    assert a != run_id_for("e", "env", "m", "state", 0, "100k", "0.2.0")
+    # no ambiguity from joining
+    assert run_id_for("a b", "c", "m", "s", 0, "1", "v") != run_id_for("a", "b c", "m", "s", 0, "1", "v")
+    assert ResultsStore.run_id_for("e", "env", "m", "state", 0, "100k", "0.1.0") == a
+    assert run_id_for("e", "env", "m", "state", 0, 1000, "0.1.0") == \
+        run_id_for("e", "env", "m", "state", 0, "1000", "0.1.0")
+
+
+# --------------------------------------------------------------------------- round trip
+
+def test_round_trip(store):
+    run = make_run()
+    eps = make_episodes()
+    r = store.record_run(run, eps)
+    assert r == rid(run)
+    assert store.is_done(r)
+    assert store.schema_version == SCHEMA_VERSION
+    [row] = store.runs()
+    assert row["run_id"] == r and row["status"] == "done" and row["error"] is None
+    assert row["checksums"] == run["checksums"]
+    assert row["seed"] == 0 and row["code_version"] == "abc123" and row["created_at"]
+    assert store.runs(entry="sac_residual") == [row]
+    assert store.runs(entry="other") == []
+    assert store.runs(seed=[0, 5], status="done") == [row]
+    with pytest.raises(ValueError):
+        store.runs(colour="red")
+
+    got = store.episodes()
+    assert len(got) == len(eps)
+    for g in got:
+        assert g["run_id"] == r and g["entry"] == "sac_residual" and g["env"] == "reach"
+        assert g["mixture"] == "drift_mix_a" and g["representation"] == "state"
+        assert g["seed"] == 0
+        assert g["diff"] == g["return_residual"] - g["return_expert"]
+    key = lambda d: (d["task"], d["eval_seed"])
+    assert sorted([{k: g[k] for k in ("task", "eval_seed", "return_residual",
+                                       "return_expert")} for g in got], key=key) == \
+        sorted(eps, key=key)
+    assert store.episodes(run_ids=[r]) == got
+    assert store.episodes(entry="sac_residual") == got
+    assert store.episodes(run_ids=["nope"]) == [] and store.episodes(run_ids=[]) == []
+
+
+def test_episodes_filter_by_entry_and_runs(store):
+    a = store.record_run(make_run(0), make_episodes())
+    b = store.record_run(make_run(1), make_episodes(offset=1.0))
+    c = store.record_run(make_run(0, entry="other"), make_episodes(tasks=("t0",)))
+    assert {e["run_id"] for e in store.episodes(entry="sac_residual")} == {a, b}
+    assert {e["run_id"] for e in store.episodes(entry="other")} == {c}
+    assert {e["run_id"] for e in store.episodes(run_ids=[b, c], entry="other")} == {c}
+    assert [r["seed"] for r in store.runs(entry="sac_residual")] == [0, 1]
+
+
+# --------------------------------------------------------------------------- validation
+
+@pytest.mark.parametrize("bad,word", [
+    ({"return_residual": float("nan")}, "return_residual"),
+    ({"return_expert": float("inf")}, "return_expert"),
+    ({"return_expert": "1.0"}, "return_expert"),
+    ({"eval_seed": 1.5}, "eval_seed"),
+    ({"task": ""}, "task"),
+    ({"extra": 1}, "extra"),
+])
+def test_bad_episode_rejected_atomically(store, bad, word):
+    eps = make_episodes()
+    eps[3] = dict(eps[3], **bad)
+    with pytest.raises(ValueError, match=word):
+        store.record_run(make_run(), eps)
+    assert counts(store) == (0, 0)
+    assert not store.is_done(rid(make_run()))
+
+
+def test_missing_episode_key(store):
+    eps = make_episodes()
+    del eps[-1]["return_expert"]
+    with pytest.raises(ValueError, match="return_expert"):
+        store.record_run(make_run(), eps)
+    assert counts(store) == (0, 0)
+
+
+@pytest.mark.parametrize("mutate,word", [
+    (lambda r: r.pop("env"), "env"),
+    (lambda r: r.pop("code_version"), "code_version"),
+    (lambda r: r.update(seed="0"), "seed"),
+    (lambda r: r.update(run_id="deadbeefdeadbeef"), "run_id"),
+    (lambda r: r.update(status="done"), "status"),
+    (lambda r: r.update(checksums={"x": float("nan")}), "checksums"),
+])
+def test_bad_run_rejected(store, mutate, word):
+    run = make_run()
+    mutate(run)
+    with pytest.raises(ValueError, match=word):
+        store.record_run(run, make_episodes())
+    assert counts(store) == (0, 0)
+
+
+def test_duplicate_episode_key_rolls_back(store):
+    eps = make_episodes()
+    eps.append(dict(eps[0], return_residual=0.0))
+    with pytest.raises(ValueError, match="duplicate"):
+        store.record_run(make_run(), eps)
+    assert counts(store) == (0, 0)
+
+
+def test_no_episodes_rejected(store):
+    with pytest.raises(ValueError, match="no episodes"):
+        store.record_run(make_run(), [])
+    assert counts(store) == (0, 0)
+
+
+def test_crash_midway_leaves_nothing(store):
+    def episodes():
+        eps = make_episodes()
+        yield from eps[:4]
+        raise RuntimeError("evaluator died")
+
+    with pytest.raises(RuntimeError, match="evaluator died"):
+        store.record_run(make_run(), episodes())
+    assert counts(store) == (0, 0)
+    # The store is still usable afterwards (no transaction left open).
+    store.record_run(make_run(), make_episodes())
+    assert counts(store) == (1, 6)
+
+
+def test_crash_midway_keeps_previous_failure(store):
+    run = make_run()
+    store.record_failure(run, "oom")
+
+    def episodes():
+        yield make_episodes()[0]
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        store.record_run(run, episodes())
+    [row] = store.runs()
+    assert row["status"] == "failed" and row["error"] == "oom"
+    assert counts(store) == (1, 0)
+
+
+def test_db_constraint_is_backstop(store):
+    # Even an error raised by SQLite itself inside the transaction rolls back.
+    store._conn.execute("CREATE TRIGGER boom BEFORE INSERT ON episodes "
+                        "WHEN NEW.eval_seed = 2 BEGIN SELECT RAISE(ABORT, 'boom'); END")
+    with pytest.raises(sqlite3.DatabaseError, match="boom"):
+        store.record_run(make_run(), make_episodes())
+    assert counts(store) == (0, 0)
+
+
+# --------------------------------------------------------------------------- resume semantics
+
+def test_resume_semantics(store):
+    run = make_run()
+    r = rid(run)
+    assert not store.is_done(r)
+    assert store.record_failure(run, "diverged: nan loss") == r
+    assert not store.is_done(r)
+    [row] = store.runs()
+    assert row["status"] == "failed" and row["error"] == "diverged: nan loss"
+    assert store.episodes() == []
+    # a second failure overwrites the first
+    store.record_failure(run, "again")
+    assert [x["error"] for x in store.runs()] == ["again"]
+    # success replaces the failure
+    store.record_run(run, make_episodes())
+    assert store.is_done(r)
+    [row] = store.runs()
+    assert row["status"] == "done" and row["error"] is None
+    assert counts(store) == (1, 6)
+    assert store.runs(status="failed") == []
+
+
+def test_rerecord_done_needs_replace(store):
+    run = make_run()
+    store.record_run(run, make_episodes())
+    with pytest.raises(RunAlreadyRecordedError):
+        store.record_run(run, make_episodes(offset=5.0))
+    with pytest.raises(RunAlreadyRecordedError):
+        store.record_failure(run, "late failure")
+    assert store.is_done(rid(run))
+    assert {e["return_residual"] for e in store.episodes()} == {10.0, 11.0, 12.0}
+    store.record_run(run, make_episodes(tasks=("t9",), offset=5.0), replace=True)
+    got = store.episodes()
+    assert {e["task"] for e in got} == {"t9"} and len(got) == 3
+    # a failed replace keeps the old data
+    with pytest.raises(ValueError):
+        store.record_run(run, [dict(make_episodes()[0], return_expert=math.nan)],
+                         replace=True)
+    assert store.episodes() == got
+
+
+# --------------------------------------------------------------------------- expert cache
+
+def test_expert_cache(store):
+    key = dict(task="t0", eval_seed=3, benchmark_version="0.1.0", expert_sha256="ab" * 32)
+    assert store.get_expert_return(**key) is None
+    assert store.put_expert_returns([dict(key, return_expert=42.5),
+                                     dict(key, eval_seed=4, return_expert=-1.0)]) == 2
+    assert store.get_expert_return(**key) == 42.5
+    assert store.get_expert_return(**dict(key, eval_seed=4)) == -1.0
+    assert store.get_expert_return(**dict(key, expert_sha256="cd" * 32)) is None
+    assert store.get_expert_return(**dict(key, benchmark_version="0.2.0")) is None
+    # identical re-put is a no-op; a conflicting value is an error unless replace
+    assert store.put_expert_returns([dict(key, return_expert=42.5)]) == 0
+    with pytest.raises(ValueError, match="deterministic"):
+        store.put_expert_returns([dict(key, eval_seed=9, return_expert=1.0),
+                                  dict(key, return_expert=43.0)])
+    assert store.get_expert_return(**dict(key, eval_seed=9)) is None  # atomic
+    store.put_expert_returns([dict(key, return_expert=43.0)], replace=True)
+    assert store.get_expert_return(**key) == 43.0
+    with pytest.raises(ValueError, match="return_expert"):
+        store.put_expert_returns([dict(key, eval_seed=7, return_expert=math.nan)])
+    with pytest.raises(ValueError, match="expert_sha256"):
+        store.put_expert_returns([{k: v for k, v in key.items() if k != "expert_sha256"}
+                                  | {"return_expert": 1.0}])
+
+
+# --------------------------------------------------------------------------- checksum
+
+def test_checksum_stable_and_sensitive():
+    runs = [(make_run(s), make_episodes(offset=s)) for s in range(3)]
+    a, b = ResultsStore(":memory:"), ResultsStore(":memory:")
+    for run, eps in runs:
+        a.record_run(run, eps)
+    for run, eps in reversed(runs):
+        b.record_run(dict(run, code_version="other", created_at="2000-01-01T00:00:00"),
+                     list(reversed(eps)))
+    b.record_run(make_run(0, entry="unrelated"), make_episodes())
+    ca = a.episodes_checksum("sac_residual")
+    assert len(ca) == 64
+    assert ca == b.episodes_checksum("sac_residual")
+    assert ca != a.episodes_checksum("unrelated")
+    # changing one return changes the checksum
+    run, eps = runs[1]
+    eps = [dict(e) for e in eps]
+    eps[2]["return_expert"] += 1e-9
+    a.record_run(run, eps, replace=True)
+    assert a.episodes_checksum("sac_residual") != ca
+    a.record_run(run, runs[1][1], replace=True)
+    assert a.episodes_checksum("sac_residual") == ca
+    a.close()
+    b.close()
+
+
+# --------------------------------------------------------------------------- persistence
+
+def test_persistence_across_reopen(tmp_path):
+    path = tmp_path / "results.sqlite"
+    with ResultsStore(path) as s:
+        done = s.record_run(make_run(0), make_episodes())
+        failed = s.record_failure(make_run(1), "boom")
+        s.put_expert_returns([dict(task="t0", eval_seed=0, benchmark_version="0.1.0",
+                                   expert_sha256="ee", return_expert=7.25)])
+        checksum = s.episodes_checksum("sac_residual")
+        runs = s.runs()
+    with ResultsStore(str(path)) as s:
+        assert s.schema_version == SCHEMA_VERSION
+        assert s.is_done(done) and not s.is_done(failed)
+        assert s.runs() == runs
+        assert s.episodes_checksum("sac_residual") == checksum
+        assert s.get_expert_return("t0", 0, "0.1.0", "ee") == 7.25
+        assert s._conn.execute("PRAGMA foreign_keys").fetchone()[0] == 1
+        assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+
+
+def test_schema_version_mismatch(tmp_path):
+    path = tmp_path / "r.sqlite"
+    ResultsStore(path).close()
+    conn = sqlite3.connect(path)
+    with conn:
+        conn.execute("UPDATE meta SET value='999' WHERE key='schema_version'")
+    conn.close()
+    with pytest.raises(RuntimeError, match="schema_version"):
+        ResultsStore(path)
+
+
+def test_foreign_key_enforced(store):
+    with pytest.raises(sqlite3.IntegrityError):
+        store._conn.execute("INSERT INTO episodes VALUES ('ghost', 't', 0, 1.0, 1.0)")
