@@ -199,6 +199,7 @@ class Actuator:
         self._history = np.zeros((self._max_delay + 1, m))  # ring buffer of commands
         self._prev_applied = np.zeros(m)
         self._t = 0
+        self._set_severity(0.0)
 
     @property
     def prev_applied(self):
@@ -219,14 +220,28 @@ class Actuator:
         """Map command ``u`` at severity ``lam`` to the applied control, clipped."""
         if self._max_delay:
             self._history[self._t % (self._max_delay + 1)] = u
+        if lam != self._lam_cached:
+            self._set_severity(lam)
         a = self._apply(u, lam)
         np.clip(a, low, high, out=a)
         self._prev_applied = a
         self._t += 1
         return a
 
-    def _delayed(self, u, lam):
-        d = int(round(lam * self._max_delay))
+    def _set_severity(self, lam):
+        """Per-severity constants, recomputed only when the schedule moves."""
+        p, e = self.params, self._episode
+        self._lam_cached = lam
+        self._d = int(round(lam * self._max_delay))
+        self._g = 1.0 + lam * (e.gains - 1.0)
+        self._c = lam * e.biases
+        self._beta = 1.0 - lam * (1.0 - p.get("lag", 1.0))
+        self._sigma = lam * p.get("noise", 0.0)
+        if "dead_zone" in p:
+            self._inv_span = 1.0 / (1.0 - p["dead_zone"])
+
+    def _delayed(self, u):
+        d = self._d
         if d == 0:
             return u.copy()
         if self._t - d < 0:
@@ -237,31 +252,50 @@ class Actuator:
         return u.copy()
 
     def _apply_delay(self, u, lam):
-        return self._delayed(u, lam)
+        return self._delayed(u)
 
-    def _gain_bias(self, u, lam):
-        e = self._episode
-        return (1.0 + lam * (e.gains - 1.0)) * u + lam * e.biases
+    def _gain_bias(self, x):
+        x *= self._g
+        x += self._c
+        return x
 
     def _apply_mismatch(self, u, lam):
-        return self._gain_bias(u, lam)
+        return self._gain_bias(u.copy())
 
     def _nonlin(self, x, lam):
-        p = self.params
+        """In place: ``(1 - lam) x + lam h(x)``."""
         if lam == 0.0:
             return x
-        return (1.0 - lam) * x + lam * dead_zone_power(x, p["dead_zone"], p["power"], p["scale"])
+        p = self.params
+        mag = np.abs(x)
+        mag -= p["dead_zone"]
+        np.maximum(mag, 0.0, out=mag)
+        mag *= self._inv_span
+        if p["power"] == 2.0:
+            mag *= mag
+        else:
+            mag **= p["power"]
+        mag *= p["scale"]
+        h = np.copysign(mag, x, out=mag)
+        if lam == 1.0:
+            return h
+        h *= lam
+        x *= 1.0 - lam
+        x += h
+        return x
 
     def _apply_nonlinear(self, u, lam):
-        return self._nonlin(u, lam)
+        return self._nonlin(u.copy(), lam)
 
     def _apply_stress(self, u, lam):
-        p = self.params
-        x = self._nonlin(self._gain_bias(self._delayed(u, lam), lam), lam)
-        if lam != 0.0 and p["noise"] != 0.0:
-            x = x + (lam * p["noise"]) * self._episode.eps[min(self._t, self.episode_length)]
-        beta = 1.0 - lam * (1.0 - p["lag"])
+        x = self._nonlin(self._gain_bias(self._delayed(u)), lam)
+        if self._sigma != 0.0:
+            x += self._sigma * self._episode.eps[min(self._t, self.episode_length)]
+        beta = self._beta
         if beta == 1.0:  # no lag: exactly x (prev + (x - prev) can be 1 ulp off)
             return x
         prev = self._prev_applied
-        return prev + beta * (x - prev)
+        x -= prev
+        x *= beta
+        x += prev
+        return x

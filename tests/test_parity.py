@@ -13,12 +13,12 @@ GYM_IDS = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "ant": "Ant-v5"}
 def test_parity_with_gymnasium(env):
     plant = rb.load(f"{env}/clean", seed=0)
     genv = gym.make(GYM_IDS[env]).unwrapped
-    genv.reset(seed=0)
     rng = np.random.default_rng(123)
     m = plant.num_actuators
     max_err, steps, terminations = 0.0, 0, 0
 
     def sync(ts):
+        genv.reset(seed=0)  # mj_resetData (clears solver warm-start), as a Gymnasium reset does
         genv.set_state(plant.physics.data.qpos.copy(), plant.physics.data.qvel.copy())
         return np.abs(genv._get_obs() - ts.observation["observation"]).max()
 
@@ -36,6 +36,7 @@ def test_parity_with_gymnasium(env):
             ts = plant.reset()
             max_err = max(max_err, sync(ts))
     assert max_err <= 1e-9, f"{env}: max |obs/reward difference| = {max_err}"
+    assert terminations >= 1  # the comparison crossed at least one termination and reset
     assert ts.observation["observation"].dtype == np.float64
 
 

@@ -124,6 +124,7 @@ class LocomotionTask(control.Task):
 
     def after_step(self, physics):
         self._t += 1
+        self._healthy = self.is_healthy(physics)  # once per step, for reward and termination
 
     def get_observation(self, physics):
         return collections.OrderedDict(observation=self.observation_vector(physics))
@@ -133,11 +134,11 @@ class LocomotionTask(control.Task):
         dt = physics.model.opt.timestep * self.FRAME_SKIP
         forward = (x_after - self._x_before) / dt
         u = self._last_u
-        healthy = self.HEALTHY_REWARD if self.is_healthy(physics) else 0.0
+        healthy = self.HEALTHY_REWARD if self._healthy else 0.0
         return forward + healthy - self.CTRL_COST * float(np.sum(np.square(u))) - self.extra_cost(physics)
 
     def get_termination(self, physics):
-        if not self.is_healthy(physics):
+        if not self._healthy:
             return 0.0
         return None
 
