@@ -11,6 +11,19 @@ Public API (see DESIGN.md)::
 
 from residual_bench.registry import list_suites, list_tasks, resolve, suite
 
+
+def register_representation(name, factory, overwrite=False):
+    """Register a third-party feature map; see ``residual_bench.features``."""
+    from residual_bench.features import representations
+
+    return representations.register_representation(name, factory, overwrite=overwrite)
+
+
+def list_representations():
+    from residual_bench.features import representations
+
+    return representations.list_representations()
+
 __version__ = "0.1.0"
 BENCHMARK_VERSION = "v1"
 

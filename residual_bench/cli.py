@@ -36,6 +36,51 @@ def _cmd_train_expert(args):
     return 0
 
 
+def _common(p):
+    p.add_argument("--budget", default=None, help="smoke | quick | standard | paper")
+    p.add_argument("--address", default=None, help="Ray cluster address (default: a local instance); "
+                   "'local-serial' runs in-process")
+    p.add_argument("--store", default="results.sqlite", help="results store (SQLite file)")
+    p.add_argument("--num-cpus", type=int, default=None, help="local Ray instance size (default: all cores)")
+
+
+def _cmd_baselines(args):
+    from residual_bench.protocol import api
+
+    summary = api.run_baselines(budget=args.budget or "smoke", envs=args.envs.split(","),
+                                representations=args.representations.split(","),
+                                mixtures=args.mixtures.split(","), address=args.address,
+                                store=args.store, out=args.out, num_cpus=args.num_cpus)
+    print(summary)
+    return 0 if summary.ok else 1
+
+
+def _cmd_evaluate(args):
+    from residual_bench.protocol import api
+
+    summary, *_ = api.evaluate(args.path, budget=args.budget, address=args.address, store=args.store,
+                               num_cpus=args.num_cpus)
+    print(summary)
+    return 0 if summary.ok else 1
+
+
+def _cmd_submit(args):
+    from residual_bench.protocol import api
+
+    path = api.submit(args.path, budget=args.budget, address=args.address, store=args.store,
+                      out=args.out, num_cpus=args.num_cpus)
+    print(f"wrote {path}; render the board with `residual-bench board`")
+    return 0
+
+
+def _cmd_board(args):
+    from residual_bench.protocol import api
+
+    for p in api.board(args.out):
+        print(p)
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="residual-bench", description="Residual RL under hidden actuator drift")
     sub = p.add_subparsers(dest="command", required=True)
@@ -47,6 +92,24 @@ def build_parser():
     t.add_argument("--out", default=None, help="output folder (default runs/experts/<env>)")
     t.add_argument("--eval-every", type=int, default=25_000)
     t.set_defaults(func=_cmd_train_expert)
+    from residual_bench.protocol.api import BASELINE_DEFAULT
+    b = sub.add_parser("baselines", help="train + evaluate the built-in baselines, write entries and the board")
+    _common(b)
+    b.add_argument("--envs", default="hopper", help="comma-separated envs (default: hopper)")
+    b.add_argument("--representations", default=",".join(BASELINE_DEFAULT))
+    b.add_argument("--mixtures", default="train-mixed")
+    b.add_argument("--out", default=None, help="leaderboard folder (default ./leaderboard)")
+    b.set_defaults(func=_cmd_baselines)
+    for name, fn, helptext in (("evaluate", _cmd_evaluate, "train/evaluate a submission folder"),
+                               ("submit", _cmd_submit, "evaluate a submission and write its leaderboard entry")):
+        c = sub.add_parser(name, help=helptext)
+        c.add_argument("path")
+        _common(c)
+        c.add_argument("--out", default=None)
+        c.set_defaults(func=fn)
+    bd = sub.add_parser("board", help="render leaderboard/README.md and index.html from the entries")
+    bd.add_argument("--out", default=None)
+    bd.set_defaults(func=_cmd_board)
     return p
 
 

@@ -1,8 +1,20 @@
 """Safe checkpoints: flax msgpack bytes with a sha256 file beside each.
 
-``save(path, tree)`` writes ``path`` (via a temporary file and rename) and
-``path + ".sha256"``; ``restore(path, target)`` verifies the digest first and
-raises ``ChecksumError`` naming the file on a mismatch. Never pickle.
+``save(path, tree)`` writes ``path`` and ``path + ".sha256"`` (each via a
+temporary file in the same folder, fsync and rename, so a crash leaves either
+the old file or the new one, never half of one); ``restore(path, target)``
+reads the bytes once, checks their digest against the ``.sha256`` file (or an
+``expected`` digest) and only then deserialises them; a mismatch raises
+:class:`ChecksumError` naming the file. msgpack holds arrays and plain
+containers only: nothing is pickled, nothing executes on load.
+
+The ``.sha256`` file is ``<hex digest>  <file name>`` (``sha256sum -c`` reads it).
+
+Typical use::
+
+    checkpoint.save("run/learner.msgpack", learner.save())
+    learner.restore(checkpoint.restore("run/learner.msgpack", learner.save()))
+    checkpoint.save("run/policy.msgpack", learner.get_variables(["policy"])[0])
 """
 
 from __future__ import annotations
@@ -15,7 +27,11 @@ import flax.serialization
 
 
 class ChecksumError(ValueError):
-    pass
+    """A checkpoint's bytes do not match their recorded sha256 (or it has none)."""
+
+
+def sha256_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
 
 
 def sha256_file(path):
@@ -27,12 +43,17 @@ def sha256_file(path):
 
 
 def atomic_write(path, data: bytes):
+    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
+    path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-")
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-" + os.path.basename(path) + "-")
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; checkpoints are shipped/shared files
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -40,29 +61,55 @@ def atomic_write(path, data: bytes):
         raise
 
 
+def _sidecar(path):
+    return os.fspath(path) + ".sha256"
+
+
 def save(path, tree):
-    data = flax.serialization.to_bytes(tree)
-    digest = hashlib.sha256(data).hexdigest()
+    """Serialise ``tree`` (flax msgpack), write it and its sha256 file; return the digest."""
+    path = os.fspath(path)
+    data = flax.serialization.to_bytes(tree)  # fails before anything is written
+    digest = sha256_bytes(data)
     atomic_write(path, data)
-    atomic_write(path + ".sha256", (digest + "\n").encode())
+    atomic_write(_sidecar(path), f"{digest}  {os.path.basename(path)}\n".encode())
     return digest
 
 
-def verify(path, expected=None):
-    """Check ``path`` against ``expected`` (or its .sha256 file); return the digest."""
-    if expected is None:
-        side = path + ".sha256"
-        if not os.path.exists(side):
-            raise ChecksumError(f"checkpoint {path} has no {side}")
-        with open(side) as f:
-            expected = f.read().split()[0]
-    actual = sha256_file(path)
+def _expected_digest(path, expected):
+    if expected is not None:
+        return str(expected).strip().lower()
+    side = _sidecar(path)
+    if not os.path.exists(side):
+        raise ChecksumError(f"checkpoint {path} has no {side}")
+    with open(side) as f:
+        fields = f.read().split()
+    if not fields or len(fields[0]) != 64:
+        raise ChecksumError(f"checkpoint {path}: {side} holds no sha256 digest")
+    return fields[0].lower()
+
+
+def _check(path, actual, expected):
     if actual != expected:
         raise ChecksumError(f"sha256 mismatch for {path}: expected {expected}, file has {actual}")
     return actual
 
 
+def verify(path, expected=None):
+    """Check ``path`` against ``expected`` (or its .sha256 file); return the digest."""
+    path = os.fspath(path)
+    want = _expected_digest(path, expected)
+    return _check(path, sha256_file(path), want)
+
+
 def restore(path, target, expected=None):
-    verify(path, expected)
+    """Verify, then deserialise ``path`` into the structure of ``target``.
+
+    The bytes are read once and the digest is computed on exactly those
+    bytes, so the file cannot change between the check and the load.
+    """
+    path = os.fspath(path)
+    want = _expected_digest(path, expected)
     with open(path, "rb") as f:
-        return flax.serialization.from_bytes(target, f.read())
+        data = f.read()
+    _check(path, sha256_bytes(data), want)
+    return flax.serialization.from_bytes(target, data)

@@ -3,6 +3,11 @@
 * :mod:`residual_bench.protocol.stats` -- summaries, normalized diffs, IQM,
   stratified bootstrap intervals, headline numbers.
 * :mod:`residual_bench.protocol.store` -- the SQLite results store.
+* :mod:`residual_bench.protocol.runner` -- run many specs on Ray (or serially)
+  and record them; resume by skipping done runs.
+* :mod:`residual_bench.protocol.aggregate` -- per-entry statistics from the store.
+* :mod:`residual_bench.protocol.submission` -- ``submission.toml`` manifests.
+* :mod:`residual_bench.protocol.leaderboard` -- entry files and the board.
 """
 
 from .stats import (
@@ -27,6 +32,25 @@ from .store import (
     RunAlreadyRecordedError,
     run_id_for,
 )
+from .aggregate import aggregate, canonical_task, regime_of
+from .runner import RunSummary, run_local, run_many, spec_run_id
+from .submission import (
+    Manifest,
+    SubmissionError,
+    check_complete,
+    load_manifest,
+    resolve_entry_point,
+    run_specs,
+    validate_manifest,
+)
+from .leaderboard import (
+    build_entry,
+    parse_board,
+    read_entries,
+    render_board,
+    verify_entry,
+    write_entry,
+)
 
 __all__ = [
     # stats
@@ -49,4 +73,28 @@ __all__ = [
     "ResultsStore",
     "RunAlreadyRecordedError",
     "run_id_for",
+    # runner
+    "RunSummary",
+    "run_local",
+    "run_many",
+    "spec_run_id",
+    # aggregate
+    "aggregate",
+    "canonical_task",
+    "regime_of",
+    # submission
+    "Manifest",
+    "SubmissionError",
+    "check_complete",
+    "load_manifest",
+    "resolve_entry_point",
+    "run_specs",
+    "validate_manifest",
+    # leaderboard
+    "build_entry",
+    "parse_board",
+    "read_entries",
+    "render_board",
+    "verify_entry",
+    "write_entry",
 ]

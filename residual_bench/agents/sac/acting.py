@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,10 +15,36 @@ def _batch(obs):
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32)[None], obs)
 
 
+def _make_act(policy, deterministic):
+    def act(params, obs, key):
+        loc, scale = policy.apply(params, _batch(obs))
+        if deterministic:
+            return nets.mode(loc, scale)[0]
+        key, sub = jax.random.split(key)
+        a, _ = nets.sample_and_log_prob(loc, scale, sub)
+        return a[0], key
+
+    return jax.jit(act)
+
+
+_cached_act = functools.lru_cache(maxsize=64)(_make_act)
+
+
+def jit_act(policy, deterministic):
+    """The jitted act function for ``policy``, shared between actors (no recompiles
+    for every evaluation actor); a fresh one if the module is unhashable."""
+    try:
+        return _cached_act(policy, bool(deterministic))
+    except TypeError:
+        return _make_act(policy, bool(deterministic))
+
+
 class SACActor:
     """Acts with the current policy parameters pulled from a variable source.
 
-    ``deterministic=True`` is the evaluation actor: the tanh of the mean.
+    ``deterministic=True`` is the evaluation actor: the tanh of the mean
+    (no randomness; two calls on one observation give the same action).
+    Actions come back as float64 numpy arrays of shape ``(|A|,)``.
     """
 
     def __init__(self, networks, variable_source=None, params=None, seed=0, deterministic=False):
@@ -25,18 +53,12 @@ class SACActor:
         self._source = variable_source
         self._params = params if params is not None else variable_source.get_variables(["policy"])[0]
         self._key = jax.random.PRNGKey(seed)
-        policy = networks.policy
+        self._deterministic = bool(deterministic)
+        self._act = jit_act(networks.policy, self._deterministic)
 
-        def act(params, obs, key):
-            loc, scale = policy.apply(params, _batch(obs))
-            if deterministic:
-                return nets.mode(loc, scale)[0]
-            key, sub = jax.random.split(key)
-            a, _ = nets.sample_and_log_prob(loc, scale, sub)
-            return a[0], key
-
-        self._deterministic = deterministic
-        self._act = jax.jit(act)
+    @property
+    def params(self):
+        return self._params
 
     def select_action(self, observation):
         if self._deterministic:
@@ -60,7 +82,13 @@ class SACAgent:
 
     The first ``config.min_replay_size`` steps act uniformly at random (see
     ``SACConfig``); then each ``update()`` does ``updates_per_step`` learner
-    steps and refreshes the actor's parameters.
+    steps and refreshes the actor's parameters, so the next action uses the
+    newest policy (Acme's local agent with a variable update period of 1).
+
+    Randomness from ``seed``: network init and the actor's sampling keys from
+    ``jax.random.PRNGKey(seed)``; warm-up actions and replay indices each from
+    ``numpy.random.default_rng(seed)`` (two generators; kept as trained so
+    that shipped experts retrain bit-for-bit).
     """
 
     def __init__(self, env_spec, config, seed=0, encoder=None, critic_encoder=None):
@@ -70,9 +98,13 @@ class SACAgent:
         self.config = config
         self.spec = env_spec
         act_spec = env_spec.actions
-        self._low, self._high = np.asarray(act_spec.minimum), np.asarray(act_spec.maximum)
+        if not (hasattr(act_spec, "minimum") and len(act_spec.shape) == 1):
+            raise ValueError(f"SACAgent expects a 1-d BoundedArray action spec in [-1, 1], got {act_spec!r}")
+        self._low = np.broadcast_to(np.asarray(act_spec.minimum, np.float64), act_spec.shape)
+        self._high = np.broadcast_to(np.asarray(act_spec.maximum, np.float64), act_spec.shape)
         if not (np.allclose(self._low, -1) and np.allclose(self._high, 1)):
-            raise ValueError("SACAgent expects actions in [-1, 1]; wrap the environment to rescale")
+            raise ValueError(f"SACAgent expects actions in [-1, 1], the spec has [{self._low}, {self._high}]; "
+                             "wrap the environment to rescale")
         self.networks = nets.SACNetworks(act_spec.shape[0], config, encoder, critic_encoder)
         self.replay = ReplayBuffer(min(config.max_replay_size, 10_000_000), seed=seed)
         dummy = _batch(jax.tree_util.tree_map(lambda s: np.zeros(s.shape, np.float32), env_spec.observations))
@@ -94,6 +126,8 @@ class SACAgent:
         self._last_obs = timestep.observation
 
     def observe(self, action, next_timestep):
+        if self._last_obs is None:
+            raise RuntimeError("SACAgent.observe called before observe_first")
         self.replay.add(self._last_obs, action, next_timestep.reward, next_timestep.discount,
                         next_timestep.observation)
         self._last_obs = next_timestep.observation
@@ -106,4 +140,5 @@ class SACAgent:
             self.actor.update()
 
     def eval_actor(self):
+        """A deterministic actor (tanh of the mean) on a snapshot of the current policy."""
         return SACActor(self.networks, params=self.learner.get_variables(["policy"])[0], deterministic=True)

@@ -91,16 +91,42 @@ def make_update(networks, config, target_entropy):
     return init, update
 
 
+@functools.lru_cache(maxsize=32)
+def _cached_jit_update(networks, config, target_entropy):
+    init, update = make_update(networks, config, target_entropy)
+    return init, jax.jit(update)
+
+
+def jit_update(networks, config, target_entropy):
+    """``(init, jitted update)``; shared by learners with equal networks/config.
+
+    jax.jit caches compilations per function object, so reusing the object
+    means a second agent with the same config (another seed, a test) does not
+    compile again. Falls back to a fresh jit when an encoder is unhashable.
+    """
+    try:
+        return _cached_jit_update(networks, config, float(target_entropy))
+    except TypeError:  # unhashable encoder attributes (e.g. a list)
+        init, update = make_update(networks, config, target_entropy)
+        return init, jax.jit(update)
+
+
 class SACLearner(Learner):
-    """Pulls batches from a replay buffer and applies the jitted update."""
+    """Pulls batches from a replay buffer and applies the jitted update.
+
+    Variables (``get_variables``): ``policy``, ``critic``, ``target_critic``,
+    ``log_alpha``. ``save()`` returns the full :class:`TrainingState` and
+    ``restore(state)`` installs one (e.g. from ``checkpoint.restore(path,
+    learner.save())``).
+    """
 
     def __init__(self, networks, config, replay, key, dummy_obs, target_entropy=None):
         self.networks, self.config, self.replay = networks, config, replay
         if target_entropy is None:
             target_entropy = (config.target_entropy if config.target_entropy is not None
                               else -float(networks.action_dim))
-        init, update = make_update(networks, config, target_entropy)
-        self._update = jax.jit(update)
+        self.target_entropy = float(target_entropy)
+        init, self._update = jit_update(networks, config, self.target_entropy)
         self.state = init(key, dummy_obs)
         self.metrics = {}
 
@@ -109,12 +135,33 @@ class SACLearner(Learner):
         self.state, self.metrics = self._update(self.state, batch)
 
     def get_variables(self, names):
+        if isinstance(names, str):
+            raise ValueError(f"get_variables takes a sequence of names, got the string {names!r}; "
+                             f"use [{names!r}]")
         table = {"policy": self.state.policy_params, "critic": self.state.q_params,
                  "target_critic": self.state.target_q_params, "log_alpha": self.state.log_alpha}
         unknown = [n for n in names if n not in table]
         if unknown:
             raise ValueError(f"unknown variable names {unknown}; allowed: {sorted(table)}")
         return [table[n] for n in names]
+
+    def save(self):
+        """The full training state (params, optimiser states, key, step count)."""
+        return self.state
+
+    def restore(self, state):
+        """Install ``state`` (a TrainingState with this learner's structure)."""
+        if not isinstance(state, TrainingState):
+            raise TypeError(f"restore expects a TrainingState, got {type(state).__name__}")
+        want = jax.tree_util.tree_structure(self.state)
+        got = jax.tree_util.tree_structure(state)
+        if want != got:
+            raise ValueError(f"restore: state structure {got} does not match this learner's {want}")
+        for a, b in zip(jax.tree_util.tree_leaves(self.state), jax.tree_util.tree_leaves(state)):
+            if np.shape(a) != np.shape(b):
+                raise ValueError(f"restore: a leaf has shape {np.shape(b)}, this learner's has {np.shape(a)}")
+        self.state = jax.tree_util.tree_map(
+            lambda ref, x: jnp.asarray(x, dtype=ref.dtype), self.state, state)
 
     @property
     def num_steps(self):

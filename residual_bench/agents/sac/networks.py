@@ -24,20 +24,32 @@ tfb = tfp.bijectors
 
 
 class FlatEncoder(nn.Module):
-    """Concatenate the observation entries named in ``keys`` (all, sorted, if None)."""
+    """Concatenate the observation entries named in ``keys`` (all, sorted, if None).
+
+    Every entry has ``batch_ndims`` leading batch axes (1: the networks always
+    see batches); the rest of each entry is flattened, so scalar entries
+    (shape ``(B,)``) and tensor entries (``(B, K, C)``) both work.
+    """
 
     keys: Optional[Sequence[str]] = None
+    batch_ndims: int = 1
 
     @nn.compact
     def __call__(self, obs):
         if isinstance(obs, dict):
             keys = self.keys if self.keys is not None else sorted(obs)
+            missing = [k for k in keys if k not in obs]
+            if missing:
+                raise KeyError(f"FlatEncoder: observation has no entries {missing}; it has {sorted(obs)}")
             leaves = [obs[k] for k in keys]
         else:
             leaves = [obs]
-        batch = leaves[0].shape[:-1] if leaves[0].ndim >= 1 else ()
-        flat = [jnp.reshape(x, x.shape[:len(batch)] + (-1,)) if x.ndim > len(batch) else x[..., None]
-                for x in leaves]
+        nb = self.batch_ndims
+        batch = leaves[0].shape[:nb]
+        for x in leaves:
+            if x.shape[:nb] != batch:
+                raise ValueError(f"FlatEncoder: entries have different batch shapes {x.shape[:nb]} and {batch}")
+        flat = [jnp.reshape(x, batch + (-1,)) for x in leaves]
         return jnp.concatenate([f.astype(jnp.float32) for f in flat], axis=-1)
 
 
@@ -100,15 +112,31 @@ def mode(loc, scale):
 
 
 class SACNetworks:
-    """Policy and critic modules plus their init functions."""
+    """Policy and critic modules plus their init functions.
+
+    Equal (and hashable) when the modules are equal, so agents built from the
+    same config and encoders share one compiled update.
+    """
 
     def __init__(self, action_dim, config, encoder=None, critic_encoder=None):
         enc = encoder if encoder is not None else FlatEncoder()
         cenc = critic_encoder if critic_encoder is not None else enc
+        for name, e in (("encoder", enc), ("critic_encoder", cenc)):
+            if not isinstance(e, nn.Module):
+                raise TypeError(f"{name} must be a flax.linen Module applied to the observation dict, got {e!r}")
         self.action_dim = int(action_dim)
         self.policy = Policy(self.action_dim, tuple(config.hidden_sizes), enc,
                              config.zero_init_last, config.min_scale)
         self.critic = DoubleCritic(tuple(config.critic_hidden_sizes or config.hidden_sizes), cenc)
+
+    def _key(self):
+        return (self.action_dim, self.policy, self.critic)
+
+    def __eq__(self, other):
+        return isinstance(other, SACNetworks) and self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
 
     def init(self, key, dummy_obs):
         k1, k2 = jax.random.split(key)
