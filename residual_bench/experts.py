@@ -38,15 +38,24 @@ def _dims(env):
 
 
 class Expert:
-    """A frozen deterministic policy: numpy observation in, numpy action out."""
+    """A frozen deterministic policy: numpy observation in, numpy action out.
 
-    def __init__(self, env, params, config, manifest=None):
+    ``backend="numpy"`` (default) evaluates the policy MLP with float32 numpy
+    matmuls on the same weights; ``backend="jax"`` calls the jitted flax
+    policy. Both compute ``tanh(loc(o))`` and agree to float32 rounding (a test
+    checks it); numpy is the default because a batch-1 jitted call on CPU pays
+    JAX's dispatch (~100+ us here) while the numpy path takes ~20 us.
+    """
+
+    def __init__(self, env, params, config, manifest=None, backend="numpy"):
+        if backend not in ("numpy", "jax"):
+            raise ValueError(f"unknown expert backend {backend!r}; allowed: 'numpy', 'jax'")
         self.env = env
         self.manifest = manifest or {}
+        self.backend = backend
         obs_dim, act_dim = _dims(env)
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        networks = SACNetworks(act_dim, config)
-        policy = networks.policy
+        policy = SACNetworks(act_dim, config).policy
 
         def act(p, o):
             loc, _ = policy.apply(p, {"observation": o[None].astype(jnp.float32)})
@@ -54,13 +63,31 @@ class Expert:
 
         self._params = params
         self._act = jax.jit(act)
-        self._act(params, np.zeros(obs_dim, np.float32)).block_until_ready()
+        p = params["params"]
+        mlp = p["MLP_0"]
+        self._layers = [(np.asarray(mlp[f"Dense_{i}"]["kernel"], np.float32),
+                         np.asarray(mlp[f"Dense_{i}"]["bias"], np.float32)) for i in range(len(mlp))]
+        self._head = (np.asarray(p["Dense_0"]["kernel"], np.float32), np.asarray(p["Dense_0"]["bias"], np.float32))
+        if backend == "jax":
+            self._act(params, np.zeros(obs_dim, np.float32)).block_until_ready()
+
+    def act_numpy(self, o):
+        h = o.astype(np.float32)
+        for w, b in self._layers:
+            h = h @ w
+            h += b
+            np.maximum(h, 0.0, out=h)
+        w, b = self._head
+        return np.tanh(h @ w + b).astype(np.float64)
+
+    def act_jax(self, o):
+        return np.asarray(self._act(self._params, o.astype(np.float32)), dtype=np.float64)
 
     def __call__(self, observation):
         o = np.asarray(observation)
         if o.shape != (self.obs_dim,):
             raise ValueError(f"{self.env} expert: observation has shape {o.shape}, expected ({self.obs_dim},)")
-        return np.asarray(self._act(self._params, o.astype(np.float32)), dtype=np.float64)
+        return self.act_numpy(o) if self.backend == "numpy" else self.act_jax(o)
 
     @property
     def params(self):

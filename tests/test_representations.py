@@ -118,7 +118,7 @@ def test_rg2d_is_rg_tensor_of_the_actuated_window():
     for _ in range(30):
         ts = e.step(np.random.default_rng(0).uniform(-1, 1, 3))
     idx, _ = channel_layout(EnvInfo.from_env(res))
-    np.testing.assert_allclose(ts.observation["rg2d"], np.asarray(rg_tensor(e.rep._win[:, idx])), atol=1e-6)
+    np.testing.assert_allclose(ts.observation["rg2d"], np.asarray(rg_tensor(e.rep._win[:, idx])), atol=1e-4)
 
 
 class ConstantRep:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import importlib
+import json
 import os
 import subprocess
 import sys
@@ -254,5 +255,6 @@ def execute_run(spec):
             r_exp = expert_rets[key] if key in expert_rets else expert_return(task, seed)
             episodes.append({"task": task, "eval_seed": int(seed), "return_residual": r_res,
                              "return_expert": float(r_exp)})
-    checksums["wall_s"] = f"{time.time() - t0:.1f}"
-    return {"episodes": episodes, "checksums": checksums, "code_version": code_version(), "info": info}
+    info["wall_s"] = round(time.time() - t0, 1)
+    checksums["run_info"] = json.dumps(info, sort_keys=True)  # training steps, episodes, wall time
+    return {"episodes": episodes, "checksums": checksums, "code_version": code_version()}

@@ -1,0 +1,67 @@
+"""Shipped experts: sha256-verified loading, numpy/jax agreement, residual env default."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import residual_bench as rb
+from residual_bench import experts
+from residual_bench.agents import checkpoint
+
+ENVS = ("hopper", "walker2d", "ant")
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_shipped_expert_loads_and_backends_agree(env):
+    e = experts.load(env)
+    man = e.manifest
+    for key in ("env", "training_steps", "seed", "config", "sha256"):
+        assert key in man, key
+    assert man["env"] == env and man["sha256"] == checkpoint.sha256_file(str(experts.expert_dir(env) / "policy.msgpack"))
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        o = rng.normal(size=e.obs_dim)
+        a = e(o)
+        assert a.shape == (e.act_dim,) and a.dtype == np.float64 and np.all(np.abs(a) <= 1)
+        np.testing.assert_allclose(a, e.act_jax(o), atol=1e-5)
+    with pytest.raises(ValueError, match="observation has shape"):
+        e(np.zeros(e.obs_dim + 1))
+
+
+def test_tampered_expert_is_refused(tmp_path):
+    src = experts.expert_dir("hopper")
+    dst = tmp_path / "hopper"
+    shutil.copytree(src, dst)
+    data = bytearray((dst / "policy.msgpack").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (dst / "policy.msgpack").write_bytes(bytes(data))
+    with pytest.raises(checkpoint.ChecksumError, match=r"sha256 mismatch for .*policy.msgpack"):
+        experts.load_from(dst)
+
+
+def test_manifest_sha_mismatch_is_refused(tmp_path):
+    dst = tmp_path / "walker2d"
+    shutil.copytree(experts.expert_dir("walker2d"), dst)
+    man = json.loads((dst / "manifest.json").read_text())
+    man["sha256"] = "0" * 64
+    (dst / "manifest.json").write_text(json.dumps(man))
+    with pytest.raises(checkpoint.ChecksumError, match="policy.msgpack"):
+        experts.load_from(dst)
+
+
+def test_unknown_env_and_backend():
+    with pytest.raises(ValueError, match="unknown env 'cheetah'"):
+        experts.load("cheetah")
+    e = experts.load("hopper")
+    with pytest.raises(ValueError, match="unknown expert backend"):
+        experts.Expert("hopper", e.params, experts._config_from(e.manifest["config"]), backend="torch")
+
+
+def test_residual_env_uses_shipped_expert_by_default():
+    env = rb.load_residual("hopper/clean", seed=3)
+    ts = env.reset()
+    np.testing.assert_allclose(ts.observation["expert_action"],
+                               np.clip(experts.load("hopper")(ts.observation["observation"]), -1, 1))
+    assert env.alpha == 0.3
