@@ -73,6 +73,23 @@ def _cmd_submit(args):
     return 0
 
 
+def _cmd_ship_expert(args):
+    from residual_bench import experts
+
+    man = experts.ship(args.env, args.run_dir or f"runs/experts/{args.env}")
+    print(f"shipped {args.env}: {man['training_steps']} steps, clean return "
+          f"{man['clean_return_mean']:.1f} ± {man['clean_return_sd']:.1f}")
+    return 0
+
+
+def _cmd_calibrate(args):
+    from residual_bench import calibration
+
+    _, out = calibration.calibrate(envs=args.envs.split(","), episodes=args.episodes, out=args.out)
+    print(f"wrote {out}")
+    return 0
+
+
 def _cmd_board(args):
     from residual_bench.protocol import api
 
@@ -107,6 +124,15 @@ def build_parser():
         _common(c)
         c.add_argument("--out", default=None)
         c.set_defaults(func=fn)
+    sh = sub.add_parser("ship-expert", help="copy a training run's best policy into agents/experts/ENV")
+    sh.add_argument("env", choices=["hopper", "walker2d", "ant"])
+    sh.add_argument("--from", dest="run_dir", default=None, help="training run folder (default runs/experts/ENV)")
+    sh.set_defaults(func=_cmd_ship_expert)
+    cal = sub.add_parser("calibrate", help="measure the experts on every task and write tasks/v1/CALIBRATION.md")
+    cal.add_argument("--envs", default="hopper,walker2d,ant")
+    cal.add_argument("--episodes", type=int, default=10)
+    cal.add_argument("--out", default=None)
+    cal.set_defaults(func=_cmd_calibrate)
     bd = sub.add_parser("board", help="render leaderboard/README.md and index.html from the entries")
     bd.add_argument("--out", default=None)
     bd.set_defaults(func=_cmd_board)

@@ -213,3 +213,60 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
     log_f.close()
     evals_f.close()
     return best
+
+
+def plot_curve(run_dir, out_png, env):
+    """Learning curve (training episode returns, evaluation means) as a PNG."""
+    import matplotlib
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    steps, rets = [], []
+    with open(os.path.join(run_dir, "log.csv")) as f:
+        for row in csv.DictReader(f):
+            steps.append(int(row["steps"]))
+            rets.append(float(row["return"]))
+    ev_s, ev_m, ev_sd = [], [], []
+    with open(os.path.join(run_dir, "evals.csv")) as f:
+        for row in csv.DictReader(f):
+            ev_s.append(int(row["steps"]))
+            ev_m.append(float(row["mean_return"]))
+            ev_sd.append(float(row["sd_return"]))
+    fig = Figure(figsize=(7, 4), dpi=100)
+    ax = fig.add_subplot(111)
+    ax.plot(steps, rets, ".", ms=2, alpha=0.4, label="training episodes")
+    ax.errorbar(ev_s, ev_m, yerr=ev_sd, fmt="o-", ms=4, label="evaluation (deterministic, 5 seeds)")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("undiscounted return")
+    ax.set_title(f"{env} expert: SAC on {env}/clean")
+    ax.legend(loc="upper left")
+    fig.tight_layout()
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    FigureCanvasAgg(fig)
+    fig.savefig(out_png)
+
+
+def ship(env, run_dir, episodes=10):
+    """Copy a training run's best policy into the package with a full manifest.
+
+    Measures the clean return (seeds 0..episodes-1, deterministic) and writes
+    ``manifest.json``, the policy and its sha256, ``curve.png`` and
+    ``evals.csv`` (the training log's evaluation summary).
+    """
+    import shutil
+
+    src = load_from(run_dir, env)
+    rets = evaluate_policy(env, src, seeds=range(episodes))
+    dst = expert_dir(env)
+    os.makedirs(dst, exist_ok=True)
+    for name in ("policy.msgpack", "policy.msgpack.sha256", "evals.csv"):
+        shutil.copyfile(os.path.join(run_dir, name), os.path.join(dst, name + ".tmp"))
+        os.replace(os.path.join(dst, name + ".tmp"), os.path.join(dst, name))
+        os.chmod(os.path.join(dst, name), 0o644)
+    manifest = dict(src.manifest)
+    manifest.update({"clean_return_mean": float(rets.mean()), "clean_return_sd": float(rets.std(ddof=1)),
+                     "clean_return_seeds": [0, episodes - 1], "clean_returns": [float(r) for r in rets]})
+    checkpoint.atomic_write(os.path.join(dst, "manifest.json"), json.dumps(manifest, indent=2).encode())
+    plot_curve(run_dir, os.path.join(dst, "curve.png"), env)
+    _CACHE.pop(env, None)
+    return manifest
