@@ -29,6 +29,8 @@ import os
 
 import numpy as np
 
+from residual_bench.protocol.core import PassiveActor
+
 ENVS = ("hopper", "walker2d", "ant")
 PERTURBED = ("delay", "mismatch", "nonlinear", "stress")
 INVERTIBLE = ("mismatch", "nonlinear")
@@ -62,7 +64,7 @@ def oracle_command(b, info):
     raise ValueError(f"mode {mode!r} has no exact inverse (only {INVERTIBLE})")
 
 
-class OracleResidual:
+class OracleResidual(PassiveActor):
     """Acme-style actor using the env's privileged info to invert the mode."""
 
     def __init__(self, env):
@@ -72,15 +74,6 @@ class OracleResidual:
         b = observation["expert_action"]
         u = oracle_command(b, self.env.privileged_info())
         return np.clip((u - b) / self.env.alpha, -1.0, 1.0)
-
-    def observe_first(self, timestep):
-        pass
-
-    def observe(self, action, next_timestep):
-        pass
-
-    def update(self, wait=False):
-        pass
 
 
 ALL_NAMES = ["clean"] + list(PERTURBED) + [f"{s}-{m}" for s in ("ramp", "switch") for m in PERTURBED]

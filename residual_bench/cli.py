@@ -31,7 +31,7 @@ def _cmd_train_expert(args):
     from residual_bench import experts
 
     best = experts.train(args.env, steps=args.steps, seed=args.seed, out=args.out,
-                         eval_every=args.eval_every)
+                         eval_every=args.eval_every, resume=args.resume)
     print(f"best evaluation: {best}")
     return 0
 
@@ -108,6 +108,7 @@ def build_parser():
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default=None, help="output folder (default runs/experts/<env>)")
     t.add_argument("--eval-every", type=int, default=25_000)
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from its last.msgpack")
     t.set_defaults(func=_cmd_train_expert)
     from residual_bench.protocol.api import BASELINE_DEFAULT
     b = sub.add_parser("baselines", help="train + evaluate the built-in baselines, write entries and the board")
@@ -141,7 +142,7 @@ def build_parser():
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
-    if getattr(args, "out", "") is None:
+    if args.command == "train-expert" and args.out is None:
         args.out = f"runs/experts/{args.env}"
     return args.func(args)
 

@@ -155,33 +155,59 @@ def evaluate_policy(env, policy, seeds=range(10), task="clean"):
 
 
 def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_every=25_000,
-          eval_episodes=5, log=print):
+          eval_episodes=5, log=print, resume=False):
     """Train an expert with SAC on ``<env>/clean``; checkpoint the best as it goes.
 
     Writes into ``out``: ``log.csv`` (episode returns), ``evals.csv``,
     ``policy.msgpack`` + sha256 + ``manifest.json`` for the best evaluation so
     far (deterministic actions, ``eval_episodes`` seeds 1000..), and
-    ``last.msgpack`` (full learner state) for inspection.
+    ``last.msgpack`` (full learner state, written at every evaluation).
+
+    ``resume=True`` continues a run in ``out`` from its ``last.msgpack``: the
+    learner state (parameters, optimiser states, temperature) is restored, the
+    replay buffer (not saved) refills by acting with the restored policy for
+    ``min_replay_size`` steps, step counts and logs continue where they were,
+    and the best evaluation so far is kept unless beaten.
     """
     from residual_bench import load as load_plant
     from residual_bench.agents import EnvironmentLoop, make_environment_spec
     from residual_bench.agents.sac import SACAgent
 
+    import dataclasses
+
     config = config or SACConfig()
     os.makedirs(out, exist_ok=True)
+    best = {"return": -np.inf}
+    offset = 0
+    if resume:
+        with open(os.path.join(out, "log.csv")) as f:
+            rows = list(csv.DictReader(f))
+        offset = int(rows[-1]["steps"]) if rows else 0
+        man_path = os.path.join(out, "manifest.json")
+        if os.path.exists(man_path):
+            with open(man_path) as f:
+                man = json.load(f)
+            best.update({"return": man["selection_return"], "steps": man["training_steps"]})
+        config = dataclasses.replace(config, random_warmup=False)
     plant = load_plant(f"{env}/clean", seed=seed)
     agent = SACAgent(make_environment_spec(plant), config, seed=seed)
-    best = {"return": -np.inf}
+    if resume:
+        agent.learner.restore(checkpoint.restore(os.path.join(out, "last.msgpack"), agent.learner.state))
+        agent.actor.update()
+        log(f"[{env}] resumed at step {offset} (best so far {best['return']:.1f})")
     t0 = time.time()
-    next_eval = [eval_every]
-    log_f = open(os.path.join(out, "log.csv"), "w", newline="")
+    next_eval = [offset + eval_every]
+    mode = "a" if resume else "w"
+    log_f = open(os.path.join(out, "log.csv"), mode, newline="")
     log_w = csv.writer(log_f)
-    log_w.writerow(["steps", "episode", "return", "length", "wall_s"])
-    evals_f = open(os.path.join(out, "evals.csv"), "w", newline="")
+    evals_f = open(os.path.join(out, "evals.csv"), mode, newline="")
     evals_w = csv.writer(evals_f)
-    evals_w.writerow(["steps", "mean_return", "sd_return", "wall_s"])
+    if not resume:
+        log_w.writerow(["steps", "episode", "return", "length", "wall_s"])
+        evals_w.writerow(["steps", "mean_return", "sd_return", "wall_s"])
 
     def on_episode(r):
+        r = dict(r, steps=r["steps"] + offset)
         log_w.writerow([r["steps"], r["episodes"], f"{r['episode_return']:.2f}", r["episode_length"],
                         f"{time.time() - t0:.1f}"])
         log_f.flush()

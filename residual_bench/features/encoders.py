@@ -21,9 +21,13 @@ FLAT_KEYS = ("observation", "expert_action", "features")
 
 
 class RGCNN(nn.Module):
-    """CNN over a (K, C, C) tensor: K depths as input channels."""
+    """CNN over a (K, C, C) tensor: K depths as input channels.
 
-    features: Sequence[int] = (16, 32)
+    Two stride-2 3x3 convolutions (8 and 16 filters) and a dense layer: small on
+    purpose, so one residual SAC update stays in the tens of milliseconds on CPU.
+    """
+
+    features: Sequence[int] = (8, 16)
     out: int = 64
 
     @nn.compact
@@ -32,7 +36,7 @@ class RGCNN(nn.Module):
         lead = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:])
         for i, f in enumerate(self.features):
-            x = nn.relu(nn.Conv(f, (3, 3), strides=(1, 1) if i == 0 else (2, 2))(x))
+            x = nn.relu(nn.Conv(f, (3, 3), strides=(2, 2))(x))  # C x C -> C/2 -> C/4
         x = x.reshape(x.shape[0], -1)
         x = nn.relu(nn.Dense(self.out)(x))
         return x.reshape(lead + (self.out,))

@@ -121,12 +121,11 @@ def run_episode(env, actor):
     return ret
 
 
-class _ZeroResidual:
-    def __init__(self, m):
-        self._a = np.zeros(m)
+class PassiveActor:
+    """Acme ``Actor`` base for evaluation-only actors: observes and learns nothing."""
 
     def select_action(self, observation):
-        return self._a
+        raise NotImplementedError
 
     def observe_first(self, timestep):
         pass
@@ -136,6 +135,16 @@ class _ZeroResidual:
 
     def update(self, wait=False):
         pass
+
+
+class _ZeroResidual(PassiveActor):
+    """delta == 0: the expert alone."""
+
+    def __init__(self, m):
+        self._a = np.zeros(m)
+
+    def select_action(self, observation):
+        return self._a
 
 
 def expert_return(task, eval_seed, expert=None):
