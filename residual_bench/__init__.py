@@ -57,3 +57,27 @@ def load_residual(task_id, seed=0, expert=None, alpha=None, **overrides):
 
     plant = load(task_id, seed=seed, **overrides)
     return ResidualEnv(plant, expert=expert, alpha=alpha)
+
+
+def run_baselines(budget="smoke", envs=("hopper",), representations=None, mixtures=("train-mixed",),
+                  address=None, store=None, **kwargs):
+    """Train + evaluate the built-in baselines (Ray fan-out); write entries and the board."""
+    from residual_bench.protocol import api
+
+    reps = api.BASELINE_DEFAULT if representations is None else representations
+    return api.run_baselines(budget=budget, envs=envs, representations=reps, mixtures=mixtures,
+                             address=address, store=store, **kwargs)
+
+
+def evaluate(path, budget=None, address=None, store=None, **kwargs):
+    """Train (representation) or evaluate (agent) a submission folder; results go to the store."""
+    from residual_bench.protocol import api
+
+    return api.evaluate(path, budget=budget, address=address, store=store, **kwargs)
+
+
+def submit(path, budget=None, address=None, store=None, **kwargs):
+    """Evaluate a submission and write its leaderboard entry (every declared seed must be complete)."""
+    from residual_bench.protocol import api
+
+    return api.submit(path, budget=budget, address=address, store=store, **kwargs)
