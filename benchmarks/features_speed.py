@@ -78,7 +78,6 @@ def main():
     state = agent.learner.state
     jax.block_until_ready(upd(state, batch))
 
-    obs_t = ts.observation_raw if hasattr(ts, "observation_raw") else None
     res_obs = res._observe(res._obs, np.zeros(res._zeros_record.size))
 
     def feature_step():

@@ -176,7 +176,7 @@ def resolve(task_id, **overrides):
     names = _task_names(version)
     if key not in names:
         close = difflib.get_close_matches(key, list(names), n=5, cutoff=0.5)
-        hint = f"; did you mean {close}?" if close else f"; see residual_bench.list_tasks()"
+        hint = f"; did you mean {close}?" if close else "; see residual_bench.list_tasks()"
         raise ValueError(f"unknown task id {task_id!r}{hint}")
     env, comps, sched, weights = names[key]
     tables, _ = _load_version(version)

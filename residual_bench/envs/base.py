@@ -27,7 +27,6 @@ from dm_control.mujoco import engine
 from dm_control.rl import control
 from dm_env import specs
 
-from residual_bench.actuators import Actuator, Schedule
 
 
 def gymnasium_asset(name):

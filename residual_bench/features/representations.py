@@ -54,7 +54,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import math
 import re
 from typing import Callable, Dict
 
