@@ -119,8 +119,7 @@ def load_from(directory, env=None):
     env = env or manifest["env"]
     config = _config_from(manifest["config"])
     path = os.path.join(directory, "policy.msgpack")
-    checkpoint.verify(path, manifest["sha256"])
-    checkpoint.verify(path)
+    checkpoint.verify(path)  # the .sha256 beside the file; restore checks the manifest's digest
     obs_dim, act_dim = _dims(env)
     template = SACNetworks(act_dim, config).policy.init(
         jax.random.PRNGKey(0), {"observation": jnp.zeros((1, obs_dim), jnp.float32)})
@@ -268,8 +267,12 @@ def plot_curve(run_dir, out_png, env):
     ax.legend(loc="upper left")
     fig.tight_layout()
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    import io
+
     FigureCanvasAgg(fig)
-    fig.savefig(out_png)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    checkpoint.atomic_write(out_png, buf.getvalue())
 
 
 def ship(env, run_dir, episodes=10):
@@ -279,16 +282,13 @@ def ship(env, run_dir, episodes=10):
     ``manifest.json``, the policy and its sha256, ``curve.png`` and
     ``evals.csv`` (the training log's evaluation summary).
     """
-    import shutil
-
     src = load_from(run_dir, env)
     rets = evaluate_policy(env, src, seeds=range(episodes))
     dst = expert_dir(env)
     os.makedirs(dst, exist_ok=True)
     for name in ("policy.msgpack", "policy.msgpack.sha256", "evals.csv"):
-        shutil.copyfile(os.path.join(run_dir, name), os.path.join(dst, name + ".tmp"))
-        os.replace(os.path.join(dst, name + ".tmp"), os.path.join(dst, name))
-        os.chmod(os.path.join(dst, name), 0o644)
+        with open(os.path.join(run_dir, name), "rb") as f:
+            checkpoint.atomic_write(os.path.join(dst, name), f.read())
     manifest = dict(src.manifest)
     manifest.update({"clean_return_mean": float(rets.mean()), "clean_return_sd": float(rets.std(ddof=1)),
                      "clean_return_seeds": [0, episodes - 1], "clean_returns": [float(r) for r in rets]})

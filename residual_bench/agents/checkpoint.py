@@ -42,8 +42,15 @@ def sha256_file(path):
     return h.hexdigest()
 
 
-def atomic_write(path, data: bytes):
-    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
+def atomic_write(path, data):
+    """Write ``data`` (bytes, or str as UTF-8) to ``path`` atomically; return ``path``.
+
+    Temp file in the same folder, fsync, mode 0644, rename: a reader never
+    sees half a file and a failure leaves nothing behind.
+    """
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    out = path
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
@@ -59,6 +66,7 @@ def atomic_write(path, data: bytes):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    return out
 
 
 def _sidecar(path):

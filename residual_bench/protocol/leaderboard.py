@@ -40,7 +40,6 @@ import json
 import math
 import os
 import re
-import tempfile
 from pathlib import Path
 
 from .aggregate import REGIMES, aggregate, env_sort_key, parse_task, task_sort_key
@@ -80,25 +79,9 @@ _BADGE = "provisional"
 
 
 def _atomic_write(path, data) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if isinstance(data, str):
-        data = data.encode("utf-8")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    from residual_bench.agents.checkpoint import atomic_write
+
+    return atomic_write(Path(path), data)
 
 
 # --------------------------------------------------------------------------- #
