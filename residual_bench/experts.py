@@ -14,6 +14,7 @@ Retrain one with::
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import time
@@ -179,9 +180,22 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
     best = {"return": -np.inf}
     offset = 0
     if resume:
-        with open(os.path.join(out, "log.csv")) as f:
-            rows = list(csv.DictReader(f))
-        offset = int(rows[-1]["steps"]) if rows else 0
+        # last.msgpack is written at each evaluation, so the run resumes at the
+        # last evaluated step; episodes logged after it are dropped, their
+        # experience having been lost with the unsaved replay.
+        with open(os.path.join(out, "evals.csv")) as f:
+            evals = list(csv.DictReader(f))
+        offset = int(evals[-1]["steps"]) if evals else 0
+        log_path = os.path.join(out, "log.csv")
+        with open(log_path) as f:
+            reader = csv.DictReader(f)
+            kept = [r for r in reader if int(r["steps"]) <= offset]
+            fields = reader.fieldnames
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=fields)
+        w.writeheader()
+        w.writerows(kept)
+        checkpoint.atomic_write(log_path, buf.getvalue().encode())
         man_path = os.path.join(out, "manifest.json")
         if os.path.exists(man_path):
             with open(man_path) as f:

@@ -65,3 +65,45 @@ def test_residual_env_uses_shipped_expert_by_default():
     np.testing.assert_allclose(ts.observation["expert_action"],
                                np.clip(experts.load("hopper")(ts.observation["observation"]), -1, 1))
     assert env.alpha == 0.3
+
+
+def _tiny_config():
+    from residual_bench.agents.sac import SACConfig
+
+    return SACConfig(batch_size=16, min_replay_size=100, hidden_sizes=(16, 16), max_replay_size=5000)
+
+
+def _steps(path, name):
+    import csv
+
+    with open(path / name) as f:
+        return [int(r["steps"]) for r in csv.DictReader(f)]
+
+
+def test_train_writes_a_loadable_expert_and_resume_continues_at_the_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    best = experts.train("hopper", steps=400, seed=0, out=str(out), config=_tiny_config(),
+                         eval_every=150, eval_episodes=2, log=lambda s: None)
+    for name in ("log.csv", "evals.csv", "policy.msgpack", "policy.msgpack.sha256", "manifest.json",
+                 "last.msgpack", "last.msgpack.sha256"):
+        assert (out / name).exists(), name
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["training_steps"] == best["steps"] and man["selection_return"] == best["return"]
+    expert = experts.load_from(out, "hopper")
+    assert expert(np.zeros(11)).shape == (3,)
+
+    evals = _steps(out, "evals.csv")
+    last_eval = evals[-1]
+    assert _steps(out, "log.csv")[-1] > last_eval  # episodes after the last checkpoint
+    experts.train("hopper", steps=300, seed=0, out=str(out), config=_tiny_config(),
+                  eval_every=150, eval_episodes=2, log=lambda s: None, resume=True)
+    log = _steps(out, "log.csv")
+    # the episodes after the checkpoint were dropped; logging continues from it, in order
+    assert log == sorted(log)
+    assert last_eval in log
+    after = [s for s in log if s > last_eval]
+    assert after and after[0] - last_eval <= 300
+    new_evals = _steps(out, "evals.csv")
+    assert new_evals[:len(evals)] == evals and len(new_evals) > len(evals)
+    man2 = json.loads((out / "manifest.json").read_text())
+    assert man2["selection_return"] >= man["selection_return"]  # best kept unless beaten
