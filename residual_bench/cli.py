@@ -85,7 +85,8 @@ def _cmd_ship_expert(args):
 def _cmd_calibrate(args):
     from residual_bench import calibration
 
-    _, out = calibration.calibrate(envs=args.envs.split(","), episodes=args.episodes, out=args.out)
+    _, out = calibration.calibrate(envs=args.envs.split(","), episodes=args.episodes, out=args.out,
+                                   holdout=args.holdout)
     print(f"wrote {out}")
     return 0
 
@@ -133,6 +134,8 @@ def build_parser():
     cal.add_argument("--envs", default="hopper,walker2d,ant")
     cal.add_argument("--episodes", type=int, default=10)
     cal.add_argument("--out", default=None)
+    cal.add_argument("--holdout", type=int, default=10,
+                     help="also check the fixed-mode bounds on this many further seeds (0: skip)")
     cal.set_defaults(func=_cmd_calibrate)
     bd = sub.add_parser("board", help="render leaderboard/README.md and index.html from the entries")
     bd.add_argument("--out", default=None)

@@ -33,7 +33,37 @@ def test_oracle_refuses_modes_without_inverse():
 @pytest.mark.slow
 @pytest.mark.parametrize("env", ["hopper", "walker2d", "ant"])
 def test_calibration_bounds_hold_for_shipped_experts(env):
-    results = calibration.measure(env, seeds=range(3), log=lambda s: None,
+    results = calibration.measure(env, seeds=range(5), log=lambda s: None,
                                   names=["clean", "delay", "mismatch", "nonlinear", "stress"])
     bad = [(t, b, v) for t, b, v, ok in calibration.check_bounds(results) if not ok]
     assert not bad, bad
+
+
+def _fake(clean, rows):
+    out = {"clean": {"expert": [clean, clean], "oracle": None}}
+    for mode, (e, o) in rows.items():
+        out[mode] = {"expert": [e, e], "oracle": None if o is None else [o, o]}
+    return out
+
+
+def test_bounds_and_render_report_the_held_out_check():
+    main = _fake(100.0, {"delay": (10.0, None), "mismatch": (50.0, 90.0), "nonlinear": (70.0, 80.0),
+                         "stress": (5.0, None)})
+    rows = {(t, b): (v, ok) for t, b, v, ok in calibration.check_bounds(main)}
+    assert rows[("mismatch", "oracle recovers >= 50% of the loss")] == (pytest.approx(0.8), True)
+    assert rows[("nonlinear", "oracle recovers >= 50% of the loss")] == (pytest.approx(1 / 3), False)
+    assert rows[("nonlinear", "drop >= 20%")] == (pytest.approx(0.3), True)
+    held = _fake(100.0, {"delay": (10.0, None), "mismatch": (50.0, 55.0), "nonlinear": (70.0, 95.0),
+                         "stress": (5.0, None)})
+    text = calibration.render({"hopper": main}, [0, 1], {"hopper": {"delay": {"delay": 3}}}, {},
+                              {"hopper": held}, [2, 3])
+    assert "Held-out check on seeds 2..3" in text
+    held_part = text.split("Held-out check")[1]
+    assert "| oracle recovers >= 50% of the loss | mismatch | 0.10 | **no** |" in held_part
+    assert "| oracle recovers >= 50% of the loss | nonlinear | 0.83 | yes |" in held_part
+
+
+@pytest.mark.parametrize("kw", [{"episodes": 1}, {"holdout": 1}, {"holdout": -2}])
+def test_calibrate_refuses_bad_episode_counts(kw, tmp_path):
+    with pytest.raises(ValueError, match="episodes|holdout"):
+        calibration.calibrate(envs=("hopper",), out=str(tmp_path / "c.md"), **kw)

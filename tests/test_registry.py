@@ -1,5 +1,7 @@
 """Task ids, versions, suites, overrides and their errors."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -139,14 +141,16 @@ def _write_tables(tmp_path, mutate):
 
 @pytest.mark.parametrize("edit,match", [
     (lambda s: s.replace("[modes.delay]", "[modes.delay]\ndelya = 2"), r"unknown key\(s\) \['delya'\].*hopper.toml \[modes.delay\]"),
-    (lambda s: s.replace("dead_zone = 0.15\npower", "dead_zone = 1.5\npower"), r"'dead_zone'.*1.5"),
+    (lambda s: re.sub(r"dead_zone = [0-9.]+", "dead_zone = 1.5", s, count=1), r"'dead_zone'.*1.5"),
     (lambda s: s.replace("[modes.clean]", "[modes.clean]\n[modes.wobble]"), r"unknown key\(s\) \['wobble'\]"),
     (lambda s: s + "\nfoo = 1\n", r"unknown key\(s\) \['foo'\]"),
 ])
 def test_bad_task_tables_rejected(tmp_path, monkeypatch, edit, match):
     def mutate(d):
         p = d / "hopper.toml"
-        p.write_text(edit(p.read_text()))
+        text = p.read_text()
+        assert edit(text) != text, "the edit must change the table"
+        p.write_text(edit(text))
     root = _write_tables(tmp_path, mutate)
     monkeypatch.setattr(registry, "data_dir", lambda name: root)
     registry._load_version.cache_clear()
