@@ -107,3 +107,23 @@ def test_train_writes_a_loadable_expert_and_resume_continues_at_the_checkpoint(t
     assert new_evals[:len(evals)] == evals and len(new_evals) > len(evals)
     man2 = json.loads((out / "manifest.json").read_text())
     assert man2["selection_return"] >= man["selection_return"]  # best kept unless beaten
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_manifest_clean_return_is_reproduced(env):
+    # the shipped manifest's per-seed clean returns are what the expert really gets
+    man = experts.load(env).manifest
+    assert man["clean_return_seeds"][0] == 0
+    r = experts.evaluate_policy(env, experts.load(env), seeds=[0])
+    assert r[0] == pytest.approx(man["clean_returns"][0], rel=1e-6)
+    assert man["clean_return_mean"] == pytest.approx(np.mean(man["clean_returns"]))
+
+
+QUALITY_BAR = {"hopper": 2500.0, "walker2d": 3000.0, "ant": 2500.0}  # the experts issue's bars
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env", ENVS)
+def test_shipped_expert_meets_the_quality_bar(env):
+    r = experts.evaluate_policy(env, experts.load(env), seeds=range(10))
+    assert r.mean() >= QUALITY_BAR[env], (env, r.mean())
