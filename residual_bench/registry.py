@@ -86,6 +86,21 @@ def _check_keys(table, allowed, where):
         raise ValueError(f"unknown key(s) {unknown} in {where}; allowed: {sorted(allowed)}")
 
 
+def tables_fingerprint(version=None):
+    """sha256 (16 hex) of a version's task tables and suites, as parsed.
+
+    Results (runs, cached expert returns) are only comparable under the same
+    tables; the results store records this and refuses to mix fingerprints.
+    """
+    import hashlib
+    import json
+
+    v = latest_version() if version is None else int(str(version).lstrip("v"))
+    tables, suites = _load_version(v)
+    blob = json.dumps({"tables": tables, "suites": suites}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
 @functools.lru_cache(maxsize=None)
 def _load_version(version):
     """Parse and validate every table of one version. Returns (tables, suites toml)."""

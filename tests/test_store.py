@@ -330,3 +330,39 @@ def test_schema_version_mismatch(tmp_path):
 def test_foreign_key_enforced(store):
     with pytest.raises(sqlite3.IntegrityError):
         store._conn.execute("INSERT INTO episodes VALUES ('ghost', 't', 0, 1.0, 1.0)")
+
+
+def test_store_refuses_results_from_other_task_tables(tmp_path):
+    from residual_bench.protocol import api
+    from residual_bench.registry import tables_fingerprint
+
+    path = str(tmp_path / "r.sqlite")
+    s = ResultsStore(path)
+    s.bind_tables("v1", "aaaa")
+    s.bind_tables("v1", "aaaa")  # same tables: fine, idempotent
+    with pytest.raises(ValueError, match=r"other v1 task tables.*aaaa.*bbbb"):
+        s.bind_tables("v1", "bbbb")
+    # the driver binds the installed tables when it opens a store
+    fresh = api._open_store(str(tmp_path / "fresh.sqlite"))
+    fresh.bind_tables("v1", tables_fingerprint(1))
+    with pytest.raises(ValueError, match="not comparable"):
+        api._open_store(path)
+
+
+def test_tables_fingerprint_follows_the_tables(tmp_path, monkeypatch):
+    import shutil
+
+    from residual_bench import registry
+
+    fp = registry.tables_fingerprint(1)
+    assert fp == registry.tables_fingerprint("v1") and len(fp) == 16
+    root = tmp_path / "tasks"
+    shutil.copytree(registry.data_dir("tasks"), root)
+    p = root / "v1" / "hopper.toml"
+    p.write_text(p.read_text().replace("delay = 3", "delay = 4", 1))
+    monkeypatch.setattr(registry, "data_dir", lambda name: root)
+    registry._load_version.cache_clear()
+    try:
+        assert registry.tables_fingerprint(1) != fp
+    finally:
+        registry._load_version.cache_clear()

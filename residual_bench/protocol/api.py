@@ -26,7 +26,11 @@ BASELINE_DEFAULT = ("raw", "phase_action_moments_actmap", "phase_action_rg2d_ful
 
 
 def _open_store(store):
-    return store if isinstance(store, ResultsStore) else ResultsStore(store or DEFAULT_STORE)
+    from residual_bench.registry import tables_fingerprint
+
+    s = store if isinstance(store, ResultsStore) else ResultsStore(store or DEFAULT_STORE)
+    s.bind_tables("v1", tables_fingerprint(1))
+    return s
 
 
 def leaderboard_dir(out=None):

@@ -303,6 +303,22 @@ class ResultsStore:
                     f"{self.path}: schema_version {row['value']!r}, this code "
                     f"expects {SCHEMA_VERSION}")
 
+    def bind_tables(self, version: str, fingerprint: str) -> None:
+        """Record the task tables' fingerprint for ``version``, or refuse a store
+        whose results were made under different tables (after recalibration,
+        old runs and cached expert returns would silently mix with new ones)."""
+        key = f"tables_{_text(version, 'version')}"
+        fingerprint = _text(fingerprint, "fingerprint")
+        with self._transaction() as conn:
+            row = conn.execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
+            if row is None:
+                conn.execute("INSERT INTO meta(key, value) VALUES (?, ?)", (key, fingerprint))
+            elif row["value"] != fingerprint:
+                raise ValueError(
+                    f"{self.path} holds results made under other {version} task tables "
+                    f"(fingerprint {row['value']}, the installed tables are {fingerprint}); "
+                    f"they are not comparable: use another store or move this one away")
+
     @property
     def schema_version(self) -> int:
         row = self._conn.execute(
