@@ -151,10 +151,17 @@ def render(all_results, seeds, params_by_env, experts_info, holdout=None, holdou
     return "\n".join(lines) + "\n"
 
 
-def calibrate(envs=ENVS, episodes=10, out=None, log=print, holdout=0):
+def _measure_env(env, seeds, held, log=print):
+    main = measure(env, seeds, log)
+    return main, (measure(env, held, log, names=["clean"] + list(PERTURBED)) if held else None)
+
+
+def calibrate(envs=ENVS, episodes=10, out=None, log=print, holdout=0, workers=1):
     """Measure every env, write CALIBRATION.md; ``holdout`` > 0 also checks the
     fixed-mode bounds on the next ``holdout`` seeds, which the parameters were
-    not chosen on (a guard against tuning to seeds 0..episodes-1)."""
+    not chosen on (a guard against tuning to seeds 0..episodes-1). ``workers``
+    > 1 measures the envs in that many processes (results are identical: every
+    episode is seeded)."""
     from residual_bench import experts
     from residual_bench._resources import data_dir
     from residual_bench.agents.checkpoint import atomic_write
@@ -162,13 +169,24 @@ def calibrate(envs=ENVS, episodes=10, out=None, log=print, holdout=0):
 
     if episodes < 2 or holdout < 0 or holdout == 1:
         raise ValueError(f"episodes = {episodes} must be >= 2 and holdout = {holdout} must be 0 or >= 2")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers = {workers!r} must be an int >= 1")
     seeds = list(range(episodes))
     held = list(range(episodes, episodes + holdout))
+    if workers > 1 and len(envs) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(envs)), mp_context=multiprocessing.get_context("spawn")) as ex:
+            futs = {env: ex.submit(_measure_env, env, seeds, held) for env in envs}
+            measured = {env: f.result() for env, f in futs.items()}
+    else:
+        measured = {env: _measure_env(env, seeds, held, log) for env in envs}
     all_results, params, infos, held_results = {}, {}, {}, {}
     for env in envs:
-        all_results[env] = measure(env, seeds, log)
-        if held:
-            held_results[env] = measure(env, held, log, names=["clean"] + list(PERTURBED))
+        all_results[env], h = measured[env]
+        if h is not None:
+            held_results[env] = h
         params[env] = {m: resolve(f"{env}/{m}").components[0].params for m in PERTURBED}
         infos[env] = experts.load(env).manifest
     text = render(all_results, seeds, params, infos, held_results, held)

@@ -86,7 +86,7 @@ def _cmd_calibrate(args):
     from residual_bench import calibration
 
     _, out = calibration.calibrate(envs=args.envs.split(","), episodes=args.episodes, out=args.out,
-                                   holdout=args.holdout)
+                                   holdout=args.holdout, workers=args.workers)
     print(f"wrote {out}")
     return 0
 
@@ -136,6 +136,7 @@ def build_parser():
     cal.add_argument("--out", default=None)
     cal.add_argument("--holdout", type=int, default=10,
                      help="also check the fixed-mode bounds on this many further seeds (0: skip)")
+    cal.add_argument("--workers", type=int, default=1, help="measure the envs in this many processes")
     cal.set_defaults(func=_cmd_calibrate)
     bd = sub.add_parser("board", help="render leaderboard/README.md and index.html from the entries")
     bd.add_argument("--out", default=None)

@@ -63,7 +63,7 @@ def test_bounds_and_render_report_the_held_out_check():
     assert "| oracle recovers >= 50% of the loss | nonlinear | 0.83 | yes |" in held_part
 
 
-@pytest.mark.parametrize("kw", [{"episodes": 1}, {"holdout": 1}, {"holdout": -2}])
+@pytest.mark.parametrize("kw", [{"episodes": 1}, {"holdout": 1}, {"holdout": -2}, {"workers": 0}])
 def test_calibrate_refuses_bad_episode_counts(kw, tmp_path):
-    with pytest.raises(ValueError, match="episodes|holdout"):
+    with pytest.raises(ValueError, match="episodes|holdout|workers"):
         calibration.calibrate(envs=("hopper",), out=str(tmp_path / "c.md"), **kw)
