@@ -33,7 +33,11 @@ def test_oracle_refuses_modes_without_inverse():
 @pytest.mark.slow
 @pytest.mark.parametrize("env", ["hopper", "walker2d", "ant"])
 def test_calibration_bounds_hold_for_shipped_experts(env):
-    results = calibration.measure(env, seeds=range(5), log=lambda s: None,
+    # The calibration's own seeds 0..9, fixed modes only (about a third of the
+    # calibration's episodes). Fewer seeds do not guard anything: per-episode SDs
+    # reach 75% of the mean (ant, walker2d mismatch), and on seeds 0..4 the
+    # bounds flip on noise alone.
+    results = calibration.measure(env, seeds=range(10), log=lambda s: None,
                                   names=["clean", "delay", "mismatch", "nonlinear", "stress"])
     bad = [(t, b, v) for t, b, v, ok in calibration.check_bounds(results) if not ok]
     assert not bad, bad
