@@ -40,17 +40,25 @@ def test_mismatch_formula(env):
     plant = rb.load(f"{env}/mismatch", seed=1)
     u, a, infos = drive(plant, 30)
     p = infos[0]["params"]
-    assert np.all((p["gains"] >= 0.5) & (p["gains"] <= 0.8)) and np.all(np.abs(p["biases"]) <= 0.15)
+    # the draws respect the env's table (read from the task, not hard-coded: calibration sets it)
+    table = rb.registry.resolve(f"{env}/mismatch").components[0].params
+    assert p["gain_low"] == table["gain_low"] and p["bias"] == table["bias"]
+    assert np.all((p["gains"] >= p["gain_low"]) & (p["gains"] <= p["gain_high"]))
+    assert np.all(np.abs(p["biases"]) <= p["bias"]) and np.ptp(p["gains"]) > 0
     np.testing.assert_allclose(a, np.clip(p["gains"] * u + p["biases"], -1, 1), rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("env", ENVS)
 def test_nonlinear_formula(env):
     plant = rb.load(f"{env}/nonlinear", seed=1)
-    u, a, _ = drive(plant, 30, scale=0.9)
-    expect = np.sign(u) * 0.7 * (np.maximum(np.abs(u) - 0.15, 0) / 0.85) ** 2
+    u, a, infos = drive(plant, 30, scale=0.9)
+    p = infos[0]["params"]
+    dz, pw, s = p["dead_zone"], p["power"], p["scale"]
+    assert dz > 0
+    expect = np.clip(np.sign(u) * s * (np.maximum(np.abs(u) - dz, 0) / (1 - dz)) ** pw, -1, 1)
     np.testing.assert_allclose(a, expect, rtol=0, atol=1e-12)
-    assert np.all(a[np.abs(u) <= 0.15] == 0.0)  # dead zone
+    assert np.all(a[np.abs(u) <= dz] == 0.0)  # dead zone
+    assert np.any(np.abs(u) <= dz) and np.any(np.abs(u) > dz)
 
 
 @pytest.mark.parametrize("env", ENVS)
