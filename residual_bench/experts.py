@@ -281,7 +281,6 @@ def plot_curve(run_dir, out_png, env):
     ax.legend(loc="upper left")
     fig.tight_layout()
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    import io
 
     FigureCanvasAgg(fig)
     buf = io.BytesIO()
