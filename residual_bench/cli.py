@@ -32,7 +32,7 @@ def _cmd_train_expert(args):
 
     best = experts.train(args.env, steps=args.steps, seed=args.seed, out=args.out,
                          eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                         resume=args.resume, select=args.select)
+                         resume=args.resume, select=args.select, refill=args.refill)
     print(f"best evaluation: {best}")
     return 0
 
@@ -140,6 +140,9 @@ def build_parser():
     t.add_argument("--select", default="mean", choices=["mean", "no-fall"],
                    help="which evaluation is 'best': highest mean, or fewest falls then highest mean")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last.msgpack")
+    t.add_argument("--refill", type=int, default=None,
+                   help="on --resume without a saved replay: steps to act before updates resume "
+                        "(default: the config's min_replay_size, 10000)")
     t.set_defaults(func=_cmd_train_expert)
     from residual_bench.protocol.api import BASELINE_DEFAULT
     b = sub.add_parser("baselines", help="train + evaluate the built-in baselines, write entries and the board")

@@ -17,6 +17,7 @@ import csv
 import io
 import json
 import os
+import pickle
 import time
 
 import jax
@@ -182,7 +183,7 @@ def selection_score(returns, lengths, rule, horizon=1000):
 
 
 def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_every=25_000,
-          eval_episodes=5, log=print, resume=False, select="mean"):
+          eval_episodes=5, log=print, resume=False, select="mean", refill=None):
     """Train an expert with SAC on ``<env>/clean``; checkpoint the best as it goes.
 
     Writes into ``out``: ``log.csv`` (episode returns), ``evals.csv``,
@@ -191,10 +192,15 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
     ``last.msgpack`` (full learner state, written at every evaluation).
 
     ``resume=True`` continues a run in ``out`` from its ``last.msgpack``: the
-    learner state (parameters, optimiser states, temperature) is restored, the
-    replay buffer (not saved) refills by acting with the restored policy for
-    ``min_replay_size`` steps, step counts and logs continue where they were,
-    and the best evaluation so far is kept unless beaten.
+    learner state (parameters, optimiser states, temperature) is restored, and
+    so is the replay buffer from ``replay.pkl`` (a local pickle written next to
+    ``last.msgpack`` at each evaluation; never shipped or committed) when it was
+    written at the same step. Without it the replay refills by acting with the
+    restored (stochastic) policy for ``refill`` steps (default
+    ``config.min_replay_size``) before updates resume: a refill of 10k steps
+    collapsed walker2d from 3475 to 457 within 10k steps, so pass a larger one
+    (e.g. 100k). Step counts and logs continue where they were, and the best
+    evaluation so far is kept unless beaten.
 
     ``select`` is the rule that decides "best" (see ``selection_score``).
     When resuming under another rule or evaluation seeds than the stored best
@@ -208,6 +214,8 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
 
     if select not in SELECTION_RULES:
         raise ValueError(f"unknown selection rule {select!r}; allowed: {list(SELECTION_RULES)}")
+    if refill is not None and (isinstance(refill, bool) or not isinstance(refill, int) or refill < 1):
+        raise ValueError(f"refill must be a positive int (steps), got {refill!r}")
     config = config or SACConfig()
     os.makedirs(out, exist_ok=True)
     eval_seeds = range(1000, 1000 + eval_episodes)
@@ -249,12 +257,21 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
                 checkpoint.atomic_write(man_path, json.dumps(man, indent=2).encode())
                 log(f"[{env}] stored best re-evaluated under select={select}: {best['score']}")
         config = dataclasses.replace(config, random_warmup=False)
+        saved_replay = _load_replay(out, offset)
+        if saved_replay is None and refill is not None:
+            config = dataclasses.replace(config, min_replay_size=refill)
     plant = _clean_plant(env, seed)
     agent = SACAgent(make_environment_spec(plant), config, seed=seed)
     if resume:
         agent.learner.restore(checkpoint.restore(os.path.join(out, "last.msgpack"), agent.learner.state))
         agent.actor.update()
-        log(f"[{env}] resumed at step {offset} (best so far {best['return']:.1f})")
+        if saved_replay is not None:
+            # the learner samples from this same object: fill it in place
+            agent.replay.__dict__.update(saved_replay.__dict__)
+            how = f"replay restored ({len(agent.replay)} transitions)"
+        else:
+            how = f"replay refills for {config.min_replay_size} steps"
+        log(f"[{env}] resumed at step {offset} (best so far {best['return']:.1f}); {how}")
     t0 = time.time()
     next_eval = [offset + eval_every]
     mode = "a" if resume else "w"
@@ -295,12 +312,34 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
                 checkpoint.atomic_write(os.path.join(out, "manifest.json"),
                                         json.dumps(manifest, indent=2).encode())
             checkpoint.save(os.path.join(out, "last.msgpack"), agent.learner.state)
+            _save_replay(out, r["steps"], agent.replay)
 
     loop = EnvironmentLoop(plant, agent, logger=on_episode)
     loop.run(num_steps=steps)
     log_f.close()
     evals_f.close()
     return best
+
+
+REPLAY_FILE = "replay.pkl"
+
+
+def _save_replay(out, steps, replay):
+    """The replay at ``steps``, next to last.msgpack (atomic; a local file, not shipped)."""
+    tmp = os.path.join(out, REPLAY_FILE + ".tmp")
+    with open(tmp, "wb") as f:
+        pickle.dump({"steps": int(steps), "replay": replay}, f, protocol=5)
+    os.replace(tmp, os.path.join(out, REPLAY_FILE))
+
+
+def _load_replay(out, steps):
+    """The saved replay if it was written at ``steps`` (the resumed step), else None."""
+    path = os.path.join(out, REPLAY_FILE)
+    if not os.path.exists(path):
+        return None
+    with open(path, "rb") as f:
+        saved = pickle.load(f)
+    return saved["replay"] if saved.get("steps") == int(steps) else None
 
 
 def plot_curve(run_dir, out_png, env):

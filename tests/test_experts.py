@@ -119,6 +119,27 @@ def test_train_writes_a_loadable_expert_and_resume_continues_at_the_checkpoint(t
         experts.train("hopper", steps=10, out=str(out), select="best")
 
 
+def test_resume_restores_the_saved_replay_or_refills_for_the_asked_steps(tmp_path):
+    out = tmp_path / "run"
+    experts.train("hopper", steps=400, seed=0, out=str(out), config=_tiny_config(),
+                  eval_every=150, eval_episodes=2, log=lambda s: None)
+    last_eval = _steps(out, "evals.csv")[-1]
+    assert (out / "replay.pkl").exists() and not (out / "replay.pkl.tmp").exists()
+    lines = []
+    experts.train("hopper", steps=10, seed=0, out=str(out), config=_tiny_config(),
+                  eval_every=150, eval_episodes=2, log=lines.append, resume=True)
+    # the replay written at the last evaluation holds every transition up to it
+    assert f"replay restored ({last_eval} transitions)" in lines[0], lines
+
+    (out / "replay.pkl").unlink()
+    lines = []
+    experts.train("hopper", steps=10, seed=0, out=str(out), config=_tiny_config(),
+                  eval_every=150, eval_episodes=2, log=lines.append, resume=True, refill=77)
+    assert "replay refills for 77 steps" in lines[0], lines
+    with pytest.raises(ValueError, match="refill must be a positive int.*0"):
+        experts.train("hopper", steps=10, out=str(out), resume=True, refill=0)
+
+
 def test_selection_rules():
     # 'no-fall': fewer terminated episodes beat a higher mean
     steady = experts.selection_score([900.0, 950.0], [1000, 1000], "no-fall")
