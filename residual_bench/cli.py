@@ -118,6 +118,29 @@ def _cmd_calibrate(args):
     return 0
 
 
+def _cmd_curves(args):
+    from residual_bench.protocol import curves
+
+    out = args.out or curves.default_out(args.version)
+    if not args.collect_only:
+        specs = curves.curve_specs(args.envs.split(","), args.representations.split(","),
+                                   [int(s) for s in args.seeds.split(",")],
+                                   [int(c) for c in args.checkpoints.split(",")], mixture=args.mixture,
+                                   version=args.version, eval_episodes=args.eval_episodes,
+                                   suites=args.suites.split(","))
+        summary = curves.run_curves(specs, out, workers=args.workers)
+        print(summary)
+    rows = curves.collect(out)
+    print(f"{'env':<9} {'mixture':<15} {'representation':<28} {'steps':>7} {'runs':>4} {'n':>4} "
+          f"{'mean diff':>10} {'95% CI':>20}")
+    for r in rows:
+        print(f"{r['env']:<9} {r['mixture']:<15} {r['representation']:<28} {r['checkpoint']:>7} "
+              f"{r['runs']:>4} {r['episodes']:>4} {float(r['mean_diff']):>+10.1f} "
+              f"[{float(r['ci95_low']):+8.1f}, {float(r['ci95_high']):+8.1f}]")
+    print(f"wrote {out}/curves.csv, summary.csv and curve_<env>.png")
+    return 0
+
+
 def _cmd_board(args):
     from residual_bench.protocol import api
 
@@ -176,6 +199,20 @@ def build_parser():
                      help="also check the fixed-mode bounds on this many further seeds (0: skip)")
     cal.add_argument("--workers", type=int, default=1, help="measure the envs in this many processes")
     cal.set_defaults(func=_cmd_calibrate)
+    cv = sub.add_parser("curves", help="learning curves: paired diff vs training steps, evaluated "
+                        "during training, for built-in baselines")
+    cv.add_argument("--envs", default="hopper")
+    cv.add_argument("--representations", default="raw,action_rg,oracle")
+    cv.add_argument("--seeds", default="0,1,2", help="training seeds")
+    cv.add_argument("--checkpoints", default="25000,50000,100000")
+    cv.add_argument("--mixture", default="train-mixed")
+    cv.add_argument("--eval-episodes", type=int, default=5, help="paired episodes per task per checkpoint")
+    cv.add_argument("--suites", default="eval-fixed")
+    cv.add_argument("--version", default=None)
+    cv.add_argument("--workers", type=int, default=1)
+    cv.add_argument("--out", default=None, help="default leaderboard/curves/<version>")
+    cv.add_argument("--collect-only", action="store_true", help="only gather the runs already there")
+    cv.set_defaults(func=_cmd_curves)
     bd = sub.add_parser("board", help="render leaderboard/README.md and index.html from the entries")
     bd.add_argument("--out", default=None)
     bd.set_defaults(func=_cmd_board)

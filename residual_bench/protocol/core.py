@@ -50,7 +50,8 @@ __all__ = [
     "Budget", "get_budget", "residual_config", "resolved_alpha", "eval_tasks",
     "code_version", "run_episode", "PassiveActor", "ZeroResidual", "residual_env",
     "expert_return", "expert_sha256", "folder_sha256", "run_identity",
-    "make_representation", "make_rep_env", "train_residual", "execute_run",
+    "make_representation", "make_rep_env", "train_residual", "paired_episodes", "evaluate_paired",
+    "execute_run",
 ]
 
 
@@ -278,8 +279,23 @@ def _sha(tree):
     return hashlib.sha256(flax.serialization.to_bytes(tree)).hexdigest()
 
 
-def train_residual(spec, log=None, factory=None):
+def _checkpoint_steps(checkpoints, steps):
+    cps = [int(c) for c in checkpoints]
+    bad = [c for c in checkpoints if isinstance(c, bool) or int(c) != c or c < 1 or c > steps]
+    if bad or cps != sorted(set(cps)):
+        raise ValueError(f"checkpoints {list(checkpoints)} must be increasing positive ints "
+                         f"no larger than the run's {steps} training steps")
+    return cps
+
+
+def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=None):
     """Train the residual of a representation run spec.
+
+    ``checkpoints`` (increasing step counts up to the run's training steps) and
+    ``on_checkpoint(agent, steps, train_env)``: training pauses at the first
+    episode boundary at or after each checkpoint -- where a run of that many
+    steps would stop -- and calls ``on_checkpoint`` with the steps done so far
+    (evaluation at a checkpoint reads the agent, never changes its training).
 
     Returns ``(agent, info, train_env)``; ``info`` holds the training steps,
     episodes, wall time and last returns."""
@@ -291,6 +307,9 @@ def train_residual(spec, log=None, factory=None):
     hp = spec.get("hyperparameters") or {}
     budget = get_budget(spec["budget"], version)
     steps = int(spec.get("train_steps") or budget.train_steps)
+    cps = _checkpoint_steps(checkpoints, steps)
+    if cps and not callable(on_checkpoint):
+        raise ValueError("checkpoints given without an on_checkpoint callable")
     config = residual_config(budget, version=version, **_sac_overrides(hp))
     task = f"{spec['env']}/{spec['mixture']}-{version}"
     train_env = make_rep_env(residual_env(task, int(spec["seed"]), alpha=resolved_alpha(hp, version)),
@@ -299,11 +318,51 @@ def train_residual(spec, log=None, factory=None):
     encoder = make_encoder(env_spec.observations)
     agent = SACAgent(env_spec, config, seed=int(spec["seed"]), encoder=encoder)
     t0 = time.time()
-    results = EnvironmentLoop(train_env, agent, logger=log).run(num_steps=steps)
+    loop = EnvironmentLoop(train_env, agent, logger=log)
+    results = []
+    for target in sorted(set(cps) | {steps}):
+        if target > loop.steps:   # run(num_steps) stops at the first episode boundary >= target
+            results += loop.run(num_steps=target - loop.steps)
+        if target in cps:
+            on_checkpoint(agent, loop.steps, train_env)
     info = {"train_steps": sum(r["episode_length"] for r in results), "train_episodes": len(results),
             "train_wall_s": time.time() - t0,
             "train_return_last": float(np.mean([r["episode_return"] for r in results[-5:]]))}
     return agent, info, train_env
+
+
+def paired_episodes(tasks, seeds, make_env, get_actor, expert_returns=None):
+    """One paired episode per task x seed: the return of ``get_actor(env)`` on
+    ``make_env(task, seed)`` beside R(pi0) on the same task and seed (from
+    ``expert_returns`` ``{"<task>|<seed>": R}`` when there, else computed)."""
+    expert_returns = expert_returns or {}
+    episodes = []
+    for task in tasks:
+        for seed in seeds:
+            env = make_env(task, seed)
+            r_res = run_episode(env, get_actor(env))
+            key = f"{task}|{int(seed)}"
+            r_exp = expert_returns[key] if key in expert_returns else expert_return(task, seed)
+            episodes.append({"task": task, "eval_seed": int(seed), "return_residual": r_res,
+                             "return_expert": float(r_exp)})
+    return episodes
+
+
+def evaluate_paired(spec, actor, tasks, seeds, factory=None, expert_returns=None):
+    """Paired episodes of a trained residual ``actor`` of a representation run
+    spec on ``tasks`` x ``seeds`` (see :func:`paired_episodes`).  Returns
+    ``(episodes, rep_envs)``: the representation envs built, for
+    ``privileged_used``."""
+    factory = _entry_point(spec) if factory is None else factory
+    alpha = resolved_alpha(spec.get("hyperparameters") or {}, spec["benchmark_version"])
+    rep_envs = []
+
+    def make_env(task, seed):
+        env = make_rep_env(residual_env(task, seed, alpha=alpha), spec, factory)
+        rep_envs.append(env)
+        return env
+
+    return paired_episodes(tasks, seeds, make_env, lambda env: actor, expert_returns), rep_envs
 
 
 def execute_run(spec):
@@ -327,36 +386,18 @@ def execute_run(spec):
     rep_envs = []
     if spec["kind"] == "representation":
         agent, info, train_env = train_residual(spec, factory=factory)
-        rep_envs.append(train_env)
-        actor = agent.eval_actor()
         checksums["policy"] = _sha(agent.learner.get_variables(["policy"])[0])
-
-        def make_env(task, seed):
-            env = make_rep_env(residual_env(task, seed, alpha=alpha), spec, factory)
-            rep_envs.append(env)
-            return env
-
-        def get_actor(env):
-            return actor
+        episodes, rep_envs = evaluate_paired(spec, agent.eval_actor(), spec["eval_tasks"], spec["eval_seeds"],
+                                             factory, expert_rets)
+        rep_envs.append(train_env)
     elif spec["kind"] == "agent":
         info = {}
-
-        def make_env(task, seed):
-            return residual_env(task, seed, alpha=alpha)
-
-        def get_actor(env):
-            return factory(make_environment_spec(env), seed=int(spec["seed"]))
+        episodes = paired_episodes(spec["eval_tasks"], spec["eval_seeds"],
+                                   lambda task, seed: residual_env(task, seed, alpha=alpha),
+                                   lambda env: factory(make_environment_spec(env), seed=int(spec["seed"])),
+                                   expert_rets)
     else:
         raise ValueError(f"unknown run kind {spec['kind']!r}; allowed: 'representation', 'agent'")
-    episodes = []
-    for task in spec["eval_tasks"]:
-        for seed in spec["eval_seeds"]:
-            env = make_env(task, seed)
-            r_res = run_episode(env, get_actor(env))
-            key = f"{task}|{int(seed)}"
-            r_exp = expert_rets[key] if key in expert_rets else expert_return(task, seed)
-            episodes.append({"task": task, "eval_seed": int(seed), "return_residual": r_res,
-                             "return_expert": float(r_exp)})
     info["wall_s"] = round(time.time() - t0, 1)
     checksums["run_info"] = json.dumps(info, sort_keys=True)  # training steps, episodes, wall time
     return {"episodes": episodes, "checksums": checksums, "code_version": code_version(),

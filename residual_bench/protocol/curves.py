@@ -1,0 +1,345 @@
+"""Learning curves: the paired diff against training steps, evaluated during training.
+
+One curve run is one training seed of one built-in baseline on one env and
+mixture, trained to the last checkpoint; at each checkpoint (the first episode
+boundary at or after it -- where a run of that many steps would stop) training
+pauses and the residual is evaluated paired against the expert on the
+evaluation tasks (default: the fixed suite) and seeds. No separate reruns.
+
+A curve run is identified like any run (``core.run_identity``, hashed by
+``store.run_id_for``) with ``train_steps`` = the last checkpoint; the
+checkpoints are part of its key. Files, under ``out`` (default
+``leaderboard/curves/<version>``):
+
+* ``runs/<key>.json`` -- the run's spec, identity, checkpoints done, wall
+  times, the policy's sha256 at each checkpoint; ``runs/<key>.csv`` -- its
+  paired episodes so far (both rewritten atomically after each checkpoint, so
+  an interrupted run leaves its finished checkpoints and restarts from zero);
+* ``policies/<key>/<steps>.msgpack`` (+ sha256) -- the residual policy at each
+  checkpoint;
+* ``curves.csv`` (every paired episode of every run) and ``summary.csv`` (per
+  env / mixture / representation / checkpoint: runs, episodes, mean diff, SD,
+  95% t-interval over the paired episodes, SD of the per-run means), and one
+  ``curve_<env>.png`` per env -- written by :func:`collect`.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import time
+
+import numpy as np
+
+import residual_bench.benchmark as benchmark
+from residual_bench._resources import data_dir
+from residual_bench.agents import checkpoint
+from residual_bench.protocol import core
+
+__all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
+           "default_out"]
+
+EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
+                   "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
+SUMMARY_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "checkpoint", "runs",
+                   "episodes", "mean_diff", "sd_diff", "ci95_low", "ci95_high", "sd_run_means",
+                   "mean_steps", "mean_train_wall_s"]
+CURVE_BUDGET = "standard"    # min replay size, eval seed base; train steps = the last checkpoint
+
+
+def default_out(version=None):
+    return os.path.join("leaderboard", "curves", benchmark.normalize_version(version))
+
+
+def _positive_ints(name, values):
+    vals = list(values)
+    bad = [v for v in vals if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0]
+    if bad or not vals:
+        raise ValueError(f"{name} must be a non-empty list of non-negative ints, got {vals!r}")
+    return [int(v) for v in vals]
+
+
+def curve_specs(envs, representations, seeds, checkpoints, *, mixture="train-mixed", version=None,
+                eval_episodes=5, suites=("eval-fixed",)):
+    """One curve run spec per env x representation x seed (seed-major order:
+    every representation's seed 0 first, so partial sweeps compare like with like)."""
+    from residual_bench.protocol import submission
+    from residual_bench.protocol.api import _adapt_manifest
+    from residual_bench.protocol.store import run_id_for
+    from residual_bench.registry import suite
+
+    version = benchmark.normalize_version(version)
+    P = benchmark.protocol(version)
+    cps = _positive_ints("checkpoints", checkpoints)
+    if cps != sorted(set(cps)) or cps[0] < 1:
+        raise ValueError(f"checkpoints must be increasing positive ints, got {cps}")
+    seeds = _positive_ints("seeds", seeds)
+    if isinstance(eval_episodes, bool) or not isinstance(eval_episodes, int) or eval_episodes < 1:
+        raise ValueError(f"eval_episodes must be a positive int, got {eval_episodes!r}")
+    bad = [s for s in suites if s not in P.eval_suites]
+    if bad:
+        raise ValueError(f"unknown suite(s) {bad}; allowed: {list(P.eval_suites)}")
+    eval_seeds = [P.eval_seed_base + i for i in range(eval_episodes)]
+    root = data_dir("agents") / "baselines"
+    specs = []
+    for seed in seeds:
+        for env in envs:
+            tasks = [t for s in suites for t in suite(f"{version}/{s}") if t.startswith(env + "/")]
+            for rep in representations:
+                folder = root / rep
+                if not folder.is_dir():
+                    raise ValueError(f"unknown baseline {rep!r}; available: "
+                                     f"{sorted(p.name for p in root.iterdir())}")
+                man = _adapt_manifest(submission.load_manifest(folder), CURVE_BUDGET, [env], [mixture],
+                                      seeds=[seed], version=version)
+                (spec,) = submission.run_specs(man, tasks, eval_seeds, entry=man.name, folder=man.folder,
+                                               train_steps=cps[-1])
+                rid = run_id_for(spec["entry"], env, mixture, spec["representation"], seed, spec["budget"],
+                                 version, spec["identity"])
+                spec["checkpoints"] = cps
+                spec["run_key"] = hashlib.sha256(f"{rid}|{cps}".encode()).hexdigest()[:16]
+                specs.append(spec)
+    return specs
+
+
+def _write_json(path, obj):
+    checkpoint.atomic_write(path, json.dumps(obj, indent=1, sort_keys=True).encode())
+
+
+def _write_csv(path, columns, rows):
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns)
+    w.writeheader()
+    w.writerows(rows)
+    checkpoint.atomic_write(path, buf.getvalue().encode())
+
+
+def _read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _expert_returns(spec, out, log):
+    """R(pi0) for the spec's tasks x seeds, cached in ``out/expert_returns.json``
+    by (task, seed, expert sha256, tables fingerprint)."""
+    from residual_bench.registry import tables_fingerprint
+
+    path = os.path.join(out, "expert_returns.json")
+    cache = json.load(open(path)) if os.path.exists(path) else {}
+    tag = f"{core.expert_sha256(spec['env'])}|{tables_fingerprint(spec['benchmark_version'])}"
+    rets, new = {}, False
+    for task in spec["eval_tasks"]:
+        for s in spec["eval_seeds"]:
+            k = f"{task}|{int(s)}|{tag}"
+            if k not in cache:
+                cache[k] = core.expert_return(task, s)
+                new = True
+            rets[f"{task}|{int(s)}"] = cache[k]
+    if new:
+        if os.path.exists(path):  # another process may have added some meanwhile
+            cache = {**json.load(open(path)), **cache}
+        _write_json(path, cache)
+        log(f"[curves] expert returns cached for {spec['env']} ({len(rets)} pairs)")
+    return rets
+
+
+def _status(out, key):
+    path = os.path.join(out, "runs", f"{key}.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def run_curve(spec, out, log=print):
+    """Train one curve run, evaluating at each checkpoint; returns its status dict."""
+    from residual_bench.protocol.core import _entry_point, _sha
+
+    os.makedirs(os.path.join(out, "runs"), exist_ok=True)
+    key = spec["run_key"]
+    label = f"{spec['env']}/{spec['mixture']}/{spec['representation']}/seed{spec['seed']}"
+    expert_rets = _expert_returns(spec, out, log)
+    factory = _entry_point(spec)
+    public = {k: v for k, v in spec.items() if k not in ("submission_dir",)}
+    status = {"spec": public, "checkpoints_done": [], "steps": {}, "train_wall_s": {}, "eval_wall_s": {},
+              "policy_sha256": {}, "privileged_used": False, "complete": False,
+              "code_version": core.code_version()}
+    rows = []
+    t0 = time.time()
+    eval_time = [0.0]
+
+    def on_checkpoint(agent, steps, train_env):
+        cp = spec["checkpoints"][len(status["checkpoints_done"])]
+        te = time.time()
+        episodes, rep_envs = core.evaluate_paired(spec, agent.eval_actor(), spec["eval_tasks"],
+                                                  spec["eval_seeds"], factory, expert_rets)
+        params = agent.learner.get_variables(["policy"])[0]
+        pol_dir = os.path.join(out, "policies", key)
+        os.makedirs(pol_dir, exist_ok=True)
+        digest = checkpoint.save(os.path.join(pol_dir, f"{cp}.msgpack"), params)
+        for ep in episodes:
+            rows.append({"benchmark_version": spec["benchmark_version"], "env": spec["env"],
+                         "mixture": spec["mixture"], "representation": spec["representation"],
+                         "seed": spec["seed"], "checkpoint": cp, "steps": steps, "task": ep["task"],
+                         "eval_seed": ep["eval_seed"], "return_residual": f"{ep['return_residual']:.4f}",
+                         "return_expert": f"{ep['return_expert']:.4f}",
+                         "diff": f"{ep['return_residual'] - ep['return_expert']:.4f}", "run_key": key})
+        eval_time[0] += time.time() - te
+        status["checkpoints_done"].append(cp)
+        status["steps"][str(cp)] = int(steps)
+        status["train_wall_s"][str(cp)] = round(time.time() - t0 - eval_time[0], 1)
+        status["eval_wall_s"][str(cp)] = round(time.time() - te, 1)
+        status["policy_sha256"][str(cp)] = digest
+        status["privileged_used"] = status["privileged_used"] or any(bool(e.privileged_used) for e in rep_envs)
+        _write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
+        _write_json(os.path.join(out, "runs", f"{key}.json"), status)
+        d = np.array([float(r["diff"]) for r in rows if r["checkpoint"] == cp])
+        log(f"[curves] {label} @ {cp} ({steps} steps): diff {d.mean():+.1f} ± {d.std(ddof=1):.1f} "
+            f"(n={d.size}) train {status['train_wall_s'][str(cp)]:.0f}s eval {time.time() - te:.0f}s")
+
+    _, info, train_env = core.train_residual(spec, factory=factory, checkpoints=spec["checkpoints"],
+                                             on_checkpoint=on_checkpoint)
+    status["privileged_used"] = status["privileged_used"] or bool(train_env.privileged_used)
+    status["complete"] = status["checkpoints_done"] == spec["checkpoints"]
+    status["train_episodes"] = info["train_episodes"]
+    _write_json(os.path.join(out, "runs", f"{key}.json"), status)
+    return status
+
+
+def _run_one(args):
+    spec, out = args
+    from residual_bench import _quiet  # noqa: F401  (headless defaults in a fresh process)
+
+    return run_curve(spec, out)["complete"]
+
+
+def run_curves(specs, out, log=print, workers=1):
+    """Run the curve specs not yet complete in ``out`` (``workers`` processes);
+    returns ``{"done": n, "skipped": n, "failed": [(label, error)]}``."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive int, got {workers!r}")
+    todo, skipped = [], 0
+    for spec in specs:
+        st = _status(out, spec["run_key"])
+        if st is not None and st.get("complete"):
+            skipped += 1
+        else:
+            todo.append(spec)
+    log(f"[curves] {len(todo)} run(s) to do, {skipped} already complete in {out}")
+    summary = {"done": 0, "skipped": skipped, "failed": []}
+    label = lambda s: f"{s['env']}/{s['mixture']}/{s['representation']}/seed{s['seed']}"  # noqa: E731
+    if workers == 1:
+        for spec in todo:
+            try:
+                run_curve(spec, out, log)
+                summary["done"] += 1
+            except Exception as e:  # noqa: BLE001 -- one failed run must not end the sweep
+                summary["failed"].append((label(spec), f"{type(e).__name__}: {e}"))
+                log(f"[curves] {label(spec)} failed: {type(e).__name__}: {e}")
+        return summary
+    import concurrent.futures
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        futures = {pool.submit(_run_one, (spec, out)): spec for spec in todo}
+        for fut in concurrent.futures.as_completed(futures):
+            spec = futures[fut]
+            try:
+                fut.result()
+                summary["done"] += 1
+                log(f"[curves] {label(spec)} complete")
+            except Exception as e:  # noqa: BLE001
+                summary["failed"].append((label(spec), f"{type(e).__name__}: {e}"))
+                log(f"[curves] {label(spec)} failed: {type(e).__name__}: {e}")
+    return summary
+
+
+def _summaries(rows, statuses):
+    from residual_bench.protocol.stats import summarize
+
+    groups = {}
+    for r in rows:
+        k = (r["benchmark_version"], r["env"], r["mixture"], r["representation"], int(r["checkpoint"]))
+        groups.setdefault(k, []).append(r)
+    out = []
+    for k in sorted(groups, key=lambda k: (k[0], k[1], k[2], k[3], k[4])):
+        g = groups[k]
+        diffs = np.array([float(r["diff"]) for r in g])
+        by_run = {}
+        for r in g:
+            by_run.setdefault(r["run_key"], []).append(float(r["diff"]))
+        run_means = np.array([np.mean(v) for v in by_run.values()])
+        s = summarize(diffs)
+        cp = str(k[4])
+        steps = [statuses[rk]["steps"][cp] for rk in by_run if rk in statuses and cp in statuses[rk]["steps"]]
+        walls = [statuses[rk]["train_wall_s"][cp] for rk in by_run
+                 if rk in statuses and cp in statuses[rk]["train_wall_s"]]
+        out.append({"benchmark_version": k[0], "env": k[1], "mixture": k[2], "representation": k[3],
+                    "checkpoint": k[4], "runs": len(by_run), "episodes": s.n,
+                    "mean_diff": f"{s.mean:.2f}", "sd_diff": f"{s.sd:.2f}",
+                    "ci95_low": f"{s.ci95_low:.2f}", "ci95_high": f"{s.ci95_high:.2f}",
+                    "sd_run_means": f"{np.std(run_means, ddof=1):.2f}" if run_means.size > 1 else "nan",
+                    "mean_steps": f"{np.mean(steps):.0f}" if steps else "nan",
+                    "mean_train_wall_s": f"{np.mean(walls):.0f}" if walls else "nan"})
+    return out
+
+
+def _plot(summary, env, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    rows = [r for r in summary if r["env"] == env]
+    fig = Figure(figsize=(7, 4.2), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(111)
+    for (mix, rep) in sorted({(r["mixture"], r["representation"]) for r in rows}):
+        rr = sorted((r for r in rows if (r["mixture"], r["representation"]) == (mix, rep)),
+                    key=lambda r: r["checkpoint"])
+        x = [r["checkpoint"] for r in rr]
+        y = np.array([float(r["mean_diff"]) for r in rr])
+        lo = np.array([float(r["ci95_low"]) for r in rr])
+        hi = np.array([float(r["ci95_high"]) for r in rr])
+        runs = min(r["runs"] for r in rr)
+        line, = ax.plot(x, y, "o-", label=f"{rep} ({mix}, {runs}+ seeds)")
+        ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.15)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_xlabel("residual training steps")
+    ax.set_ylabel("paired diff R(expert+residual) - R(expert)")
+    version = rows[0]["benchmark_version"] if rows else ""
+    ax.set_title(f"{env} ({version}): fixed-suite diff vs training steps (95% t-interval over episodes)")
+    ax.title.set_fontsize(9)
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    checkpoint.atomic_write(path, buf.getvalue())
+
+
+def collect(out):
+    """Gather every run's episodes under ``out`` into ``curves.csv``, write
+    ``summary.csv`` and one ``curve_<env>.png`` per env; returns the summary rows."""
+    runs_dir = os.path.join(out, "runs")
+    if not os.path.isdir(runs_dir):
+        raise ValueError(f"no curve runs under {out!r} (expected {runs_dir}/)")
+    rows, statuses = [], {}
+    for name in sorted(os.listdir(runs_dir)):
+        if name.endswith(".csv"):
+            rows += _read_csv(os.path.join(runs_dir, name))
+        elif name.endswith(".json"):
+            statuses[name[:-5]] = json.load(open(os.path.join(runs_dir, name)))
+    rows.sort(key=lambda r: (r["env"], r["mixture"], r["representation"], int(r["seed"]),
+                             int(r["checkpoint"]), r["task"], int(r["eval_seed"])))
+    _write_csv(os.path.join(out, "curves.csv"), EPISODE_COLUMNS, rows)
+    summary = _summaries(rows, statuses)
+    _write_csv(os.path.join(out, "summary.csv"), SUMMARY_COLUMNS, summary)
+    for env in sorted({r["env"] for r in summary}):
+        _plot(summary, env, os.path.join(out, f"curve_{env}.png"))
+    return summary
