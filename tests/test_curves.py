@@ -1,0 +1,124 @@
+"""Learning curves (issue 12 §1): one training per run, evaluated paired at each
+checkpoint without changing the training; resumable per run; summarised per
+checkpoint."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from residual_bench.agents import checkpoint
+from residual_bench.protocol import core, curves
+
+
+def _tiny(spec, min_replay=200):
+    """A spec whose residual learns within a few hundred steps (small nets, early updates)."""
+    spec = dict(spec)
+    spec["hyperparameters"] = dict(spec["hyperparameters"],
+                                   sac={"min_replay_size": min_replay, "batch_size": 16,
+                                        "hidden_sizes": [16, 16]})
+    spec["identity"] = core.run_identity(spec)
+    return spec
+
+
+def _policy_bytes(agent):
+    import flax.serialization
+
+    return flax.serialization.to_bytes(agent.learner.get_variables(["policy"])[0])
+
+
+def test_evaluating_at_checkpoints_does_not_change_training():
+    (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [600])
+    spec = _tiny(spec)
+    seen = []
+
+    def on_checkpoint(agent, steps, train_env):
+        seen.append(steps)
+        # what a curve run does at a checkpoint: act on other envs with the eval actor
+        core.evaluate_paired(spec, agent.eval_actor(), ["hopper/mismatch"], [10000],
+                             expert_returns={"hopper/mismatch|10000": 0.0})
+
+    with_cp, info_cp, _ = core.train_residual(spec, checkpoints=[250, 600], on_checkpoint=on_checkpoint)
+    plain, info, _ = core.train_residual(spec)
+    # paused at the first episode boundary at or after each checkpoint, the last one being the end
+    assert len(seen) == 2 and 250 <= seen[0] < 600 <= seen[1] == info_cp["train_steps"]
+    assert info_cp["train_steps"] == info["train_steps"]
+    assert _policy_bytes(with_cp) == _policy_bytes(plain)
+
+
+def test_checkpoints_are_checked():
+    (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [600])
+    with pytest.raises(ValueError, match="increasing positive ints no larger than .* 600"):
+        core.train_residual(spec, checkpoints=[700], on_checkpoint=lambda *a: None)
+    with pytest.raises(ValueError, match="increasing"):
+        core.train_residual(spec, checkpoints=[400, 300], on_checkpoint=lambda *a: None)
+    with pytest.raises(ValueError, match="without an on_checkpoint"):
+        core.train_residual(spec, checkpoints=[300])
+    with pytest.raises(ValueError, match="checkpoints must be increasing"):
+        curves.curve_specs(["hopper"], ["raw"], [0], [500, 100])
+    with pytest.raises(ValueError, match="unknown baseline 'rawr'; available: .*'raw'"):
+        curves.curve_specs(["hopper"], ["rawr"], [0], [500])
+    with pytest.raises(ValueError, match="unknown suite.*eval-fixd.*allowed"):
+        curves.curve_specs(["hopper"], ["raw"], [0], [500], suites=["eval-fixd"])
+    with pytest.raises(ValueError, match="eval_episodes must be a positive int"):
+        curves.curve_specs(["hopper"], ["raw"], [0], [500], eval_episodes=0)
+
+
+def test_curve_keys_follow_the_run_identity():
+    a = curves.curve_specs(["hopper"], ["raw", "oracle"], [0, 1], [300, 600])
+    # seed-major order; every key distinct
+    assert [(s["seed"], s["representation"]) for s in a] == [(0, "raw"), (0, "oracle"), (1, "raw"),
+                                                           (1, "oracle")]
+    assert len({s["run_key"] for s in a}) == 4
+    b = curves.curve_specs(["hopper"], ["raw"], [0], [300, 700])     # other last checkpoint
+    c = curves.curve_specs(["hopper"], ["raw"], [0], [200, 600])     # same training, other checkpoints
+    d = curves.curve_specs(["hopper"], ["raw"], [0], [300, 600], eval_episodes=2)
+    keys = {a[0]["run_key"], b[0]["run_key"], c[0]["run_key"], d[0]["run_key"]}
+    assert len(keys) == 4
+    assert a[0]["identity"]["train_steps"] == 600
+    assert a[0]["run_key"] == curves.curve_specs(["hopper"], ["raw"], [0], [300, 600])[0]["run_key"]
+
+
+def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_path):
+    (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [300, 600], eval_episodes=1)
+    spec = _tiny(spec)
+    out = str(tmp_path / "curves")
+    logs = []
+    summary = curves.run_curves([spec], out, log=logs.append)
+    assert summary == {"done": 1, "skipped": 0, "failed": []}
+    key = spec["run_key"]
+    status = json.loads((tmp_path / "curves" / "runs" / f"{key}.json").read_text())
+    assert status["complete"] and status["checkpoints_done"] == [300, 600]
+    assert status["privileged_used"] is False
+    for cp in (300, 600):   # each checkpoint's policy is shipped and verifiable by its sha256
+        path = tmp_path / "curves" / "policies" / key / f"{cp}.msgpack"
+        assert checkpoint.verify(str(path), status["policy_sha256"][str(cp)])
+    with open(tmp_path / "curves" / "runs" / f"{key}.csv") as f:
+        rows = list(csv.DictReader(f))
+    # the fixed suite's five tasks x one eval seed, at each checkpoint; diff = residual - expert
+    assert sorted({r["task"] for r in rows}) == sorted(spec["eval_tasks"]) and len(spec["eval_tasks"]) == 5
+    assert len(rows) == 10
+    for r in rows:
+        assert float(r["diff"]) == pytest.approx(float(r["return_residual"]) - float(r["return_expert"]),
+                                                 abs=1e-3)
+    # the expert's returns are the same the protocol computes
+    r0 = next(r for r in rows if r["task"] == "hopper/clean-v2")
+    assert float(r0["return_expert"]) == pytest.approx(core.expert_return("hopper/clean-v2", 10000), abs=1e-3)
+
+    again = curves.run_curves([spec], out, log=logs.append)
+    assert again == {"done": 0, "skipped": 1, "failed": []}
+    assert any("0 run(s) to do, 1 already complete" in m for m in logs)
+
+    summary = curves.collect(out)
+    assert [(s["checkpoint"], s["runs"], s["episodes"]) for s in summary] == [(300, 1, 5), (600, 1, 5)]
+    diffs = np.array([float(r["diff"]) for r in rows if r["checkpoint"] == "600"])
+    assert float(summary[1]["mean_diff"]) == pytest.approx(diffs.mean(), abs=0.01)
+    assert (tmp_path / "curves" / "curve_hopper.png").stat().st_size > 1000
+    with open(tmp_path / "curves" / "curves.csv") as f:
+        assert len(list(csv.DictReader(f))) == 10
+
+
+def test_collect_refuses_a_folder_without_runs(tmp_path):
+    with pytest.raises(ValueError, match="no curve runs under"):
+        curves.collect(str(tmp_path))
