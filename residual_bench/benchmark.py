@@ -29,7 +29,10 @@ from residual_bench._resources import data_dir
 PROTOCOL_FILE = "protocol.toml"
 
 _TOP_KEYS = {"envs", "mixtures", "default_mixtures", "eval_suites", "eval_seed_base", "alpha",
-             "max_replay_floor", "residual_sac", "budgets", "calibration"}
+             "max_replay_floor", "residual_sac", "encoders", "budgets", "calibration"}
+#: the residual's tensor-block encoders when a version's protocol has no
+#: [encoders] table (v1's): the CNN over K x C x C and the BiLSTM over sequences
+DEFAULT_ENCODERS = {"rg2d": "conv", "rg2d_seq": "bilstm"}
 _BUDGET_KEYS = {"train_steps", "train_seeds", "eval_episodes", "min_replay_size", "purpose", "suites"}
 _CALIBRATION_KEYS = {"min_drop", "max_drop", "min_recovery", "min_transition_drop"}
 
@@ -72,6 +75,7 @@ class Protocol:
     budgets: dict = dataclasses.field(hash=False)
     calibration: dict = dataclasses.field(hash=False)
     max_replay_floor: int = 1000
+    encoders: dict = dataclasses.field(hash=False, default_factory=lambda: dict(DEFAULT_ENCODERS))
 
     def budget(self, name):
         """The :class:`Budget` called ``name`` (a Budget is returned as is)."""
@@ -165,7 +169,7 @@ def _protocol(version):
     t = _raw(version)
     where = f"tasks/{version}/{PROTOCOL_FILE}"
     _check_keys(t, _TOP_KEYS, where)
-    missing = sorted(_TOP_KEYS - {"max_replay_floor", "calibration"} - set(t))
+    missing = sorted(_TOP_KEYS - {"max_replay_floor", "calibration", "encoders"} - set(t))
     if missing:
         raise ValueError(f"{where} is missing {missing}")
     envs = _names(t, "envs", where)
@@ -207,9 +211,15 @@ def _protocol(version):
     cal = dict(t.get("calibration", {}))
     _check_keys(cal, _CALIBRATION_KEYS, f"{where} [calibration]")
     cal = {k: _fraction(cal.get(k), f"{where} [calibration]", k) for k in sorted(_CALIBRATION_KEYS)}
+    enc = dict(t.get("encoders", {}))
+    _check_keys(enc, DEFAULT_ENCODERS, f"{where} [encoders]")
+    for k, v in enc.items():
+        if not isinstance(v, str) or not v:
+            raise _err(f"{where} [encoders]", k, v, "expected an encoder name")
+    enc = {**DEFAULT_ENCODERS, **enc}
     return Protocol(version=version, envs=envs, mixtures=mixtures, default_mixtures=default_mixtures,
                     eval_suites=suites, eval_seed_base=base, alpha=float(alpha), residual_sac=sac,
-                    budgets=budgets, calibration=cal,
+                    budgets=budgets, calibration=cal, encoders=enc,
                     max_replay_floor=_positive_int(t.get("max_replay_floor", 1000), where, "max_replay_floor"))
 
 

@@ -195,6 +195,7 @@ def test_identity_lists_every_input(tmp_path):
     assert ident["tables_fingerprint"] == tables_fingerprint("v1")
     assert ident["submission_version"] == "1.0.0"
     assert ident["residual_sac"]["hidden_sizes"] == [128, 128]
+    assert ident["encoder"] == {"rg2d": "conv", "rg2d_seq": "bilstm"}   # v1 has no [encoders] table
     # the submission's files are part of it (not __pycache__ or dot files)
     before = ident["submission_sha256"]
     (folder / "__pycache__").mkdir()
@@ -293,3 +294,30 @@ def test_one_task_id_grammar():
     for bad in ("Hopper/Clean", "hopper", "hopper/clean/x", 3):
         with pytest.raises(ValueError, match="task id"):
             canonical_task(bad, "v1")
+
+
+def test_the_protocols_encoders_are_part_of_the_identity(tmp_path, monkeypatch):
+    folder = write_manifest(tmp_path / "sub")
+    man = dataclasses.replace(load_manifest(folder), train_seeds=(0,))
+    [a] = run_specs(man, ["hopper/clean"], [10000], train_steps=50)
+    real = core.protocol
+
+    def other_encoders(version=None):
+        return dataclasses.replace(real(version), encoders={"rg2d": "other", "rg2d_seq": "bilstm"})
+
+    monkeypatch.setattr(core, "protocol", other_encoders)
+    [b] = run_specs(man, ["hopper/clean"], [10000], train_steps=50)
+    assert a["identity"]["encoder"]["rg2d"] == "conv" and b["identity"]["encoder"]["rg2d"] == "other"
+    from residual_bench.protocol.store import identity_diff
+
+    assert identity_diff(a["identity"], b["identity"]) == ["encoder"]
+
+
+def test_encoders_are_checked_where_they_are_chosen():
+    from residual_bench.features.encoders import make_encoder
+
+    assert benchmark.protocol("v2").encoders == {"rg2d": "conv", "rg2d_seq": "bilstm"}
+    with pytest.raises(ValueError, match="unknown rg2d encoder 'band'; allowed: \\['conv'\\]"):
+        make_encoder({}, rg2d="band")
+    with pytest.raises(ValueError, match="unknown rg2d_seq encoder 'lstm'; allowed: \\['bilstm'\\]"):
+        make_encoder({}, rg2d_seq="lstm")

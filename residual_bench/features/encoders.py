@@ -79,8 +79,19 @@ class RepresentationEncoder(nn.Module):
         return jnp.concatenate(parts, axis=-1)
 
 
-def make_encoder(spec):
-    """The encoder for an observation spec (dict of dm_env specs)."""
+RG2D_KINDS = ("conv",)        # the encoders of the rg2d block
+RG2D_SEQ_KINDS = ("bilstm",)  # the encoders of the rg2d_seq block
+
+
+def make_encoder(spec, *, rg2d="conv", rg2d_seq="bilstm"):
+    """The encoder for an observation spec (dict of dm_env specs); ``rg2d`` /
+    ``rg2d_seq`` name the encoder of each tensor block (:data:`RG2D_KINDS`,
+    :data:`RG2D_SEQ_KINDS`; a version's protocol chooses them:
+    ``protocol(version).encoders``)."""
+    if rg2d not in RG2D_KINDS:
+        raise ValueError(f"unknown rg2d encoder {rg2d!r}; allowed: {list(RG2D_KINDS)}")
+    if rg2d_seq not in RG2D_SEQ_KINDS:
+        raise ValueError(f"unknown rg2d_seq encoder {rg2d_seq!r}; allowed: {list(RG2D_SEQ_KINDS)}")
     keys = [k for k in spec if k in FLAT_KEYS] + [k for k in spec if k not in FLAT_KEYS]
     unknown = [k for k in keys if k not in FLAT_KEYS + ("rg2d", "rg2d_seq") and len(spec[k].shape) != 1]
     if unknown:

@@ -234,9 +234,10 @@ def run_identity(spec) -> dict:
         steps = int(spec.get("train_steps") or b.train_steps)
         config = residual_config(b, version=version, **_sac_overrides(hp))
         ident.update(train_steps=steps, residual_sac=_jsonable(dataclasses.asdict(config)),
+                     encoder=_jsonable(protocol(version).encoders),
                      representation_kwargs=_jsonable(dict(hp.get("representation") or {})))
     else:  # agents train their own way: no residual SAC here
-        ident.update(train_steps=None, residual_sac=None, representation_kwargs=None)
+        ident.update(train_steps=None, residual_sac=None, encoder=None, representation_kwargs=None)
     return ident
 
 
@@ -315,7 +316,7 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
     train_env = make_rep_env(residual_env(task, int(spec["seed"]), alpha=resolved_alpha(hp, version)),
                              spec, factory)
     env_spec = make_environment_spec(train_env)
-    encoder = make_encoder(env_spec.observations)
+    encoder = make_encoder(env_spec.observations, **protocol(version).encoders)
     agent = SACAgent(env_spec, config, seed=int(spec["seed"]), encoder=encoder)
     t0 = time.time()
     loop = EnvironmentLoop(train_env, agent, logger=log)

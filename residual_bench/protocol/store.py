@@ -98,11 +98,11 @@ RUN_ID_FIELDS = ("entry", "env", "mixture", "representation", "seed", "budget",
 #: The keys of the ``identity`` dict the protocol's driver records for a run
 #: (``protocol.core.run_identity``): kind, entry point, submission version and
 #: sha256 of its folder's files, hyperparameters, resolved train steps, full
-#: resolved residual SAC config, representation kwargs, alpha, the env's
+#: resolved residual SAC config, the tensor-block encoders, representation kwargs, alpha, the env's
 #: expert sha256, the task tables' fingerprint, the eval task and seed sets.
 #: The store itself accepts any JSON object as identity.
 IDENTITY_FIELDS = ("kind", "entry_point", "submission_version", "submission_sha256",
-                   "hyperparameters", "train_steps", "residual_sac",
+                   "hyperparameters", "train_steps", "residual_sac", "encoder",
                    "representation_kwargs", "alpha", "expert_sha256",
                    "tables_fingerprint", "eval_tasks", "eval_seeds")
 
