@@ -141,6 +141,22 @@ def _cmd_curves(args):
     return 0
 
 
+def _cmd_verify(args):
+    from residual_bench.protocol import api
+    from residual_bench.protocol.verify import VerificationError
+
+    try:
+        reports = api.verify(args.entries or None, out=args.out, sample=args.sample, all_episodes=args.all,
+                             seed=args.seed, tolerance=args.tolerance, submission_dir=args.submission)
+    except VerificationError as exc:
+        print(f"NOT VERIFIED: {exc}")
+        return 1
+    for r in reports:
+        print(f"verified {r['entry']}: {r['runs']} runs, {r['episodes_checked']} of {r['episodes_total']} "
+              f"paired episodes re-run, max |re-run - stored| = {r['max_abs_deviation']:.3g}")
+    return 0
+
+
 def _cmd_board(args):
     from residual_bench.protocol import api
 
@@ -213,6 +229,16 @@ def build_parser():
     cv.add_argument("--out", default=None, help="default leaderboard/curves/<version>")
     cv.add_argument("--collect-only", action="store_true", help="only gather the runs already there")
     cv.set_defaults(func=_cmd_curves)
+    vf = sub.add_parser("verify", help="re-run board entries' paired episodes from their shipped policies")
+    vf.add_argument("entries", nargs="*", help="entry names (default: every entry)")
+    vf.add_argument("--out", default=None, help="board folder (default ./leaderboard)")
+    vf.add_argument("--all", action="store_true", help="re-run every episode (default: a random sample)")
+    vf.add_argument("--sample", type=int, default=3, help="episodes re-run per run (default 3)")
+    vf.add_argument("--seed", type=int, default=0, help="seed of the sample")
+    vf.add_argument("--tolerance", type=float, default=0.0,
+                    help="allowed |re-run - stored| return (default 0: exact, same platform)")
+    vf.add_argument("--submission", default=None, help="a third-party entry's submission folder")
+    vf.set_defaults(func=_cmd_verify)
     bd = sub.add_parser("board", help="render leaderboard/README.md and index.html from the entries")
     bd.add_argument("--out", default=None)
     bd.set_defaults(func=_cmd_board)

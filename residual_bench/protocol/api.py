@@ -155,10 +155,12 @@ def _run_manifests(manifests, budget, store, address=None, num_cpus=None, tasks=
 
 def _write_entry(store, man, man_tasks, seeds, entries, train_steps=None):
     """Check the request complete and write its entry from exactly its runs."""
-    from residual_bench.protocol import leaderboard, submission
+    from residual_bench.protocol import export, leaderboard, submission
 
     run_ids = submission.check_complete(man, store, man.name, man_tasks, seeds,
                                         train_steps=train_steps)
+    # the runs and their policies beside the entries: the board verifies without the store
+    export.export_runs(store, run_ids, os.path.dirname(os.path.abspath(entries)))
     return leaderboard.write_entry(store, man, man.name, entries, run_ids=run_ids)
 
 
@@ -229,6 +231,14 @@ def submit(path, budget=None, address=None, store=None, out=None, num_cpus=None,
                                               log=log, train_steps=train_steps)
     out = leaderboard_dir(out)
     return _write_entry(store, man, man_tasks, seeds, os.path.join(out, "entries"), train_steps)
+
+
+def verify(entries=None, out=None, **kw):
+    """Verify board entries from their shipped runs and policies (see
+    :mod:`residual_bench.protocol.verify`); returns the reports."""
+    from residual_bench.protocol import verify as verify_mod
+
+    return verify_mod.verify_board(leaderboard_dir(out), entries, **kw)
 
 
 def board(out=None):

@@ -50,7 +50,7 @@ __all__ = [
     "Budget", "get_budget", "residual_config", "resolved_alpha", "eval_tasks",
     "code_version", "run_episode", "PassiveActor", "ZeroResidual", "residual_env",
     "expert_return", "expert_sha256", "folder_sha256", "run_identity",
-    "make_representation", "make_rep_env", "train_residual", "paired_episodes", "evaluate_paired",
+    "make_representation", "make_rep_env", "entry_point", "policy_bytes", "train_residual", "paired_episodes", "evaluate_paired",
     "execute_run",
 ]
 
@@ -252,7 +252,8 @@ def make_representation(factory, residual, kwargs, name):
     return validate_representation(factory(EnvInfo.from_env(residual), **dict(kwargs or {})), name)
 
 
-def _entry_point(spec):
+def entry_point(spec):
+    """The spec's resolved entry point (through the isolated loader)."""
     from .submission import load_entry_point
 
     return load_entry_point(spec["entry_point"], spec.get("submission_dir"))
@@ -263,7 +264,7 @@ def make_rep_env(residual, spec, factory=None):
     the resolved entry point; resolved from the spec when None)."""
     from residual_bench.features import RepresentationEnv
 
-    factory = _entry_point(spec) if factory is None else factory
+    factory = entry_point(spec) if factory is None else factory
     kwargs = (spec.get("hyperparameters") or {}).get("representation", {})
     return RepresentationEnv(residual, make_representation(factory, residual, kwargs,
                                                            spec["representation"]))
@@ -274,10 +275,11 @@ def _privileged_used(rep_env) -> bool:
     return bool(rep_env.privileged_used)
 
 
-def _sha(tree):
+def policy_bytes(agent):
+    """The trained residual policy's parameters as flax msgpack bytes."""
     import flax.serialization
 
-    return hashlib.sha256(flax.serialization.to_bytes(tree)).hexdigest()
+    return flax.serialization.to_bytes(agent.learner.get_variables(["policy"])[0])
 
 
 def _checkpoint_steps(checkpoints, steps):
@@ -354,7 +356,7 @@ def evaluate_paired(spec, actor, tasks, seeds, factory=None, expert_returns=None
     spec on ``tasks`` x ``seeds`` (see :func:`paired_episodes`).  Returns
     ``(episodes, rep_envs)``: the representation envs built, for
     ``privileged_used``."""
-    factory = _entry_point(spec) if factory is None else factory
+    factory = entry_point(spec) if factory is None else factory
     alpha = resolved_alpha(spec.get("hyperparameters") or {}, spec["benchmark_version"])
     rep_envs = []
 
@@ -382,12 +384,14 @@ def execute_run(spec):
     expert_rets = spec.get("expert_returns") or {}
     hp = spec.get("hyperparameters") or {}
     alpha = resolved_alpha(hp, spec["benchmark_version"])
-    factory = _entry_point(spec)
+    factory = entry_point(spec)
     checksums = {}
     rep_envs = []
+    policy = None
     if spec["kind"] == "representation":
         agent, info, train_env = train_residual(spec, factory=factory)
-        checksums["policy"] = _sha(agent.learner.get_variables(["policy"])[0])
+        policy = policy_bytes(agent)
+        checksums["policy"] = hashlib.sha256(policy).hexdigest()
         episodes, rep_envs = evaluate_paired(spec, agent.eval_actor(), spec["eval_tasks"], spec["eval_seeds"],
                                              factory, expert_rets)
         rep_envs.append(train_env)
@@ -401,5 +405,8 @@ def execute_run(spec):
         raise ValueError(f"unknown run kind {spec['kind']!r}; allowed: 'representation', 'agent'")
     info["wall_s"] = round(time.time() - t0, 1)
     checksums["run_info"] = json.dumps(info, sort_keys=True)  # training steps, episodes, wall time
-    return {"episodes": episodes, "checksums": checksums, "code_version": code_version(),
-            "privileged_used": any(_privileged_used(e) for e in rep_envs)}
+    out = {"episodes": episodes, "checksums": checksums, "code_version": code_version(),
+           "privileged_used": any(_privileged_used(e) for e in rep_envs)}
+    if policy is not None:
+        out["policy"] = policy      # kept in the store with the run: verifiable without retraining
+    return out

@@ -156,13 +156,11 @@ def _status(out, key):
 
 def run_curve(spec, out, log=print):
     """Train one curve run, evaluating at each checkpoint; returns its status dict."""
-    from residual_bench.protocol.core import _entry_point, _sha
-
     os.makedirs(os.path.join(out, "runs"), exist_ok=True)
     key = spec["run_key"]
     label = f"{spec['env']}/{spec['mixture']}/{spec['representation']}/seed{spec['seed']}"
     expert_rets = _expert_returns(spec, out, log)
-    factory = _entry_point(spec)
+    factory = core.entry_point(spec)
     public = {k: v for k, v in spec.items() if k not in ("submission_dir",)}
     status = {"spec": public, "checkpoints_done": [], "steps": {}, "train_wall_s": {}, "eval_wall_s": {},
               "policy_sha256": {}, "privileged_used": False, "complete": False,

@@ -8,8 +8,9 @@ result, ``protocol.core.run_identity``; hashed into the run id with the
 readable fields) and ``kind``, ``eval_tasks``, ``eval_seeds`` plus any extra
 keys the worker understands.  A *worker* is a module-level (importable,
 picklable) function ``worker(spec) -> {"episodes": [...], "checksums": {...},
-"code_version": str, "privileged_used": bool}`` (all but ``episodes``
-optional); it may raise.
+"code_version": str, "privileged_used": bool, "policy": bytes}`` (all but
+``episodes`` optional; ``policy``, the trained policy's bytes, is kept in the
+store with the run); it may raise.
 
 :func:`run_many` executes the specs as Ray tasks (``num_cpus=1`` each) on a
 local instance (``address=None``), a cluster (``address="ray://..."`` or
@@ -150,7 +151,7 @@ def _prepare(specs: Iterable[dict], store, log=None):
     return todo, skipped
 
 
-_RESULT_KEYS = ("checksums", "code_version", "episodes", "privileged_used")
+_RESULT_KEYS = ("checksums", "code_version", "episodes", "policy", "privileged_used")
 
 
 def _check_result(spec: dict, result) -> list:
@@ -195,7 +196,7 @@ def _record(store, rid: str, spec: dict, outcome: dict):
         result = outcome["result"]
         try:
             episodes = _check_result(spec, result)
-            store.record_run(_run_row(spec, result), episodes)
+            store.record_run(_run_row(spec, result), episodes, policy=result.get("policy"))
             return None
         except ValueError:
             error = ("worker result rejected by the driver:\n"

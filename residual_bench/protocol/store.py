@@ -152,6 +152,11 @@ CREATE TABLE IF NOT EXISTS episodes (
     return_expert   REAL NOT NULL,
     PRIMARY KEY (run_id, task, eval_seed)
 );
+CREATE TABLE IF NOT EXISTS policies (
+    run_id TEXT PRIMARY KEY REFERENCES runs(run_id),
+    sha256 TEXT NOT NULL,
+    data   BLOB NOT NULL
+);
 CREATE TABLE IF NOT EXISTS expert_returns (
     task              TEXT NOT NULL,
     eval_seed         INTEGER NOT NULL,
@@ -446,7 +451,7 @@ class ResultsStore:
         return out
 
     def record_run(self, run: dict, episodes: Iterable[dict], *,
-                   replace: bool = False) -> str:
+                   replace: bool = False, policy: bytes | None = None) -> str:
         """Record a finished run and all its episodes atomically; return run_id.
 
         ``run`` needs the readable identity fields (:data:`RUN_ID_FIELDS`) and
@@ -457,7 +462,9 @@ class ResultsStore:
         UTC ISO 8601).  Each episode needs exactly ``task``,
         ``eval_seed``, ``return_residual``, ``return_expert`` with finite
         returns.  At least one episode is required; duplicate (task, eval_seed)
-        pairs are rejected.
+        pairs are rejected.  ``policy`` (bytes: the trained residual policy's
+        flax msgpack) is kept with the run (:meth:`policy`); its sha256 must be
+        the run's ``checksums["policy"]`` when that is set.
 
         Raises ``ValueError`` naming the bad key/value, and
         :class:`RunAlreadyRecordedError` if the run is already done and
@@ -466,12 +473,23 @@ class ResultsStore:
         """
         row = _validate_run(run)
         rid = row["run_id"]
+        digest = None
+        if policy is not None:
+            if not isinstance(policy, (bytes, bytearray)) or not policy:
+                raise ValueError(f"run {rid}: policy must be non-empty bytes, got {type(policy).__name__}")
+            policy = bytes(policy)
+            digest = hashlib.sha256(policy).hexdigest()
+            want = (json.loads(row["checksums"]) if row.get("checksums") else {}).get("policy")
+            if want is not None and want != digest:
+                raise ValueError(f"run {rid}: policy bytes hash to {digest}, the run's "
+                                 f"checksums say {want}")
         with self._transaction() as conn:
             status = self._status(rid)
             if status == "done" and not replace:
                 raise RunAlreadyRecordedError(
                     f"run {rid} is already done; pass replace=True to overwrite")
             if status is not None:
+                conn.execute("DELETE FROM policies WHERE run_id=?", (rid,))
                 conn.execute("DELETE FROM episodes WHERE run_id=?", (rid,))
                 conn.execute("DELETE FROM runs WHERE run_id=?", (rid,))
             row = dict(row, status="done", error=None)
@@ -494,7 +512,18 @@ class ResultsStore:
                 n += 1
             if n == 0:
                 raise ValueError(f"run {rid}: no episodes (a done run needs >= 1)")
+            if policy is not None:
+                conn.execute("INSERT INTO policies(run_id, sha256, data) VALUES (?,?,?)",
+                             (rid, digest, policy))
         return rid
+
+    def policy(self, run_id: str) -> tuple[bytes, str] | None:
+        """``(bytes, sha256)`` of the run's trained residual policy, or None
+        when the run recorded none (agents, runs recorded before policies were
+        kept)."""
+        row = self._conn.execute("SELECT data, sha256 FROM policies WHERE run_id=?",
+                                 (run_id,)).fetchone()
+        return None if row is None else (bytes(row["data"]), row["sha256"])
 
     def record_failure(self, run: dict, error: str, *, replace: bool = False) -> str:
         """Record a failed run (status 'failed', no episodes); return run_id.
@@ -513,6 +542,7 @@ class ResultsStore:
                 raise RunAlreadyRecordedError(
                     f"run {rid} is already done; pass replace=True to mark it failed")
             if status is not None:
+                conn.execute("DELETE FROM policies WHERE run_id=?", (rid,))
                 conn.execute("DELETE FROM episodes WHERE run_id=?", (rid,))
                 conn.execute("DELETE FROM runs WHERE run_id=?", (rid,))
             row = dict(row, status="failed", error=error)

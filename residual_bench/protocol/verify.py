@@ -1,0 +1,200 @@
+"""Verify a board entry without retraining: reload its shipped residual
+policies and re-run their paired episodes.
+
+``verify_entry_file(entry_path)``:
+
+1. rebuilds a store in memory from the board's exported runs
+   (:mod:`protocol.export`: ``runs/<id>.json``, ``policies/<id>.msgpack``) --
+   a run whose fields or identity were edited no longer hashes to its id, a
+   policy whose bytes changed no longer matches the run's sha256 -- and
+   checks the entry against it (``board.entry.verify_entry``: episodes
+   checksum, aggregates, privilege), so an edited entry or episode fails;
+2. checks that the installed benchmark is the one the runs were made under:
+   the task tables' fingerprint, the expert's sha256 and the submission
+   folder's sha256;
+3. re-runs a seeded random sample of each run's paired episodes (``sample``
+   per run; ``all_episodes`` for every one) with the shipped policy, and the
+   expert alone on the same task and seed, and compares both returns with the
+   stored ones.
+
+On the platform the runs were made on the returns are reproduced exactly
+(every random draw is seeded, the evaluation actor is deterministic);
+elsewhere floating-point differences can grow over a 1000-step episode, so
+``tolerance`` (return points) states how far a re-run may be. Any failure
+raises :class:`VerificationError` naming the entry, run, task and seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+
+from residual_bench._resources import data_dir
+from residual_bench.protocol import core, export
+from residual_bench.protocol.board.entry import read_entry, verify_entry
+
+__all__ = ["VerificationError", "verify_entry_file", "verify_board", "residual_actor"]
+
+
+class VerificationError(ValueError):
+    """A board entry, one of its runs, episodes or policies does not verify."""
+
+
+def _submission_folder(row, submission_dir):
+    """The submission folder a run was trained with, checked by its sha256."""
+    ident = row["identity"]
+    want = ident.get("submission_sha256")
+    if submission_dir is not None:
+        candidates = [submission_dir]
+    else:
+        root = data_dir("agents") / "baselines"
+        candidates = [root / row["entry"], root / row["representation"]]
+    for folder in candidates:
+        if os.path.isdir(folder) and (want is None or core.folder_sha256(folder) == want):
+            return os.fspath(folder)
+    raise VerificationError(
+        f"run {row['run_id']} ({row['entry']}): no submission folder with sha256 {want} "
+        f"(looked at {[os.fspath(c) for c in candidates]}); pass the submission's folder "
+        f"(--submission) as it was when the run was trained")
+
+
+def _spec(row, folder):
+    ident = row["identity"]
+    return {"entry_point": ident["entry_point"], "submission_dir": folder,
+            "hyperparameters": ident.get("hyperparameters") or {},
+            "representation": row["representation"], "benchmark_version": row["benchmark_version"],
+            "env": row["env"], "kind": ident["kind"]}
+
+
+def residual_actor(row, policy, spec, factory, task, seed):
+    """The deterministic evaluation actor of a run's shipped ``policy`` (bytes),
+    built as training built it: the run's SAC config and encoders on the
+    representation's observation spec."""
+    import flax.serialization
+
+    from residual_bench.agents import make_environment_spec
+    from residual_bench.agents.sac import SACAgent, SACConfig
+    from residual_bench.agents.sac.acting import SACActor
+    from residual_bench.features.encoders import make_encoder
+
+    ident = row["identity"]
+    cfg = {k: tuple(v) if isinstance(v, list) else v for k, v in ident["residual_sac"].items()}
+    # the replay plays no part in acting: keep it small
+    config = dataclasses.replace(SACConfig(**cfg), max_replay_size=1000, min_replay_size=1000)
+    env = core.make_rep_env(core.residual_env(task, seed, alpha=ident["alpha"]), spec, factory)
+    env_spec = make_environment_spec(env)
+    encoder = make_encoder(env_spec.observations, **(ident.get("encoder") or {}))
+    agent = SACAgent(env_spec, config, seed=int(row["seed"]), encoder=encoder)
+    template = agent.learner.get_variables(["policy"])[0]
+    try:
+        params = flax.serialization.from_bytes(template, policy)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise VerificationError(f"run {row['run_id']}: the shipped policy does not fit the run's "
+                                f"network ({exc})") from None
+    return SACActor(agent.networks, params=params, deterministic=True)
+
+
+def _check_installed(row, log):
+    from residual_bench.registry import tables_fingerprint
+
+    ident, rid = row["identity"], row["run_id"]
+    fp = tables_fingerprint(row["benchmark_version"])
+    if ident.get("tables_fingerprint") != fp:
+        raise VerificationError(f"run {rid}: made under task tables {ident.get('tables_fingerprint')}, "
+                                f"the installed {row['benchmark_version']} tables are {fp}")
+    sha = core.expert_sha256(row["env"])
+    if ident.get("expert_sha256") != sha:
+        raise VerificationError(f"run {rid}: made with expert {ident.get('expert_sha256')}, the shipped "
+                                f"{row['env']} expert is {sha}")
+
+
+def verify_entry_file(entry_path, board_dir=None, *, sample=3, all_episodes=False, seed=0,
+                      tolerance=0.0, submission_dir=None, log=print):
+    """Verify one entry file (see the module docstring); returns a report dict
+    ``{"entry", "runs", "episodes_checked", "episodes_total", "max_abs_deviation"}``."""
+    from residual_bench.protocol.store import ResultsStore
+
+    if isinstance(sample, bool) or not isinstance(sample, int) or sample < 1:
+        raise ValueError(f"sample must be a positive int (episodes per run), got {sample!r}")
+    if not (isinstance(tolerance, (int, float)) and np.isfinite(tolerance) and tolerance >= 0):
+        raise ValueError(f"tolerance must be a finite number >= 0 (return points), got {tolerance!r}")
+    entry_path = os.fspath(entry_path)
+    board_dir = board_dir or os.path.dirname(os.path.dirname(os.path.abspath(entry_path)))
+    try:
+        data = read_entry(entry_path)
+    except ValueError as exc:
+        raise VerificationError(str(exc)) from None
+    name = data["entry"]
+    run_ids = data.get("run_ids")
+    if not run_ids:
+        raise VerificationError(f"entry {name!r}: lists no run ids (schema 1); it cannot be verified")
+    with ResultsStore(":memory:") as store:
+        try:
+            rows = export.import_runs(board_dir, store, run_ids)
+        except export.ExportError as exc:
+            raise VerificationError(f"entry {name!r}: {exc}") from None
+        try:
+            verify_entry(data, store)
+        except ValueError as exc:
+            raise VerificationError(str(exc)) from None
+        policies = {rid: store.policy(rid) for rid in run_ids}
+        episodes = {rid: store.episodes(run_ids=[rid]) for rid in run_ids}
+    rng = np.random.default_rng(seed)
+    checked, total, worst = 0, 0, 0.0
+    for row in sorted(rows, key=lambda r: r["run_id"]):
+        rid = row["run_id"]
+        eps = episodes[rid]
+        total += len(eps)
+        if row["identity"].get("kind") != "representation":
+            log(f"[verify] {name} run {rid}: an agent run ships no residual policy; episodes not re-run")
+            continue
+        if policies[rid] is None:
+            raise VerificationError(f"entry {name!r}: run {rid} shipped no policy; it cannot be verified")
+        _check_installed(row, log)
+        folder = _submission_folder(row, submission_dir)
+        spec = _spec(row, folder)
+        factory = core.entry_point(spec)
+        pick = range(len(eps)) if all_episodes else sorted(rng.choice(len(eps), min(sample, len(eps)),
+                                                                      replace=False))
+        actor = None
+        for i in pick:
+            ep = eps[int(i)]
+            task, s = ep["task"], int(ep["eval_seed"])
+            if actor is None:
+                actor = residual_actor(row, policies[rid][0], spec, factory, task, s)
+            env = core.make_rep_env(core.residual_env(task, s, alpha=row["identity"]["alpha"]), spec, factory)
+            r_res = core.run_episode(env, actor)
+            r_exp = core.expert_return(task, s)
+            for what, got, want in (("residual", r_res, ep["return_residual"]),
+                                    ("expert", r_exp, ep["return_expert"])):
+                dev = abs(float(got) - float(want))
+                worst = max(worst, dev)
+                if dev > tolerance:
+                    raise VerificationError(
+                        f"entry {name!r}: run {rid} {task} seed {s}: re-run {what} return {got!r} != "
+                        f"stored {want!r} (|diff| {dev:.6g} > tolerance {tolerance})")
+            checked += 1
+        log(f"[verify] {name} run {rid} ({row['env']}, seed {row['seed']}): {len(pick)} of {len(eps)} "
+            f"episodes reproduced")
+    return {"entry": name, "runs": len(rows), "episodes_checked": checked, "episodes_total": total,
+            "max_abs_deviation": worst}
+
+
+def verify_board(board_dir="leaderboard", entries=None, **kw):
+    """Verify the named entries (default: every entry under ``board_dir/entries``);
+    returns the reports."""
+    entries_dir = os.path.join(board_dir, "entries")
+    if entries is None:
+        if not os.path.isdir(entries_dir):
+            raise ValueError(f"no entries folder {entries_dir}")
+        entries = sorted(n[:-5] for n in os.listdir(entries_dir) if n.endswith(".json"))
+    reports = []
+    for e in entries:
+        path = e if e.endswith(".json") and os.path.exists(e) else os.path.join(entries_dir, f"{e}.json")
+        if not os.path.exists(path):
+            known = sorted(n[:-5] for n in os.listdir(entries_dir)) if os.path.isdir(entries_dir) else []
+            raise ValueError(f"unknown entry {e!r}; entries in {entries_dir}: {known}")
+        reports.append(verify_entry_file(path, board_dir, **kw))
+    return reports
