@@ -3,11 +3,73 @@
 * flat keys (``observation``, ``expert_action``, ``features``) are concatenated
   (the MLP trunk of the policy/critic follows);
 * ``rg2d`` ``(K, C, C)`` goes through a small CNN with the K depths as input
-  channels;
-* ``rg2d_seq`` ``(S, K, C, C)`` goes through a per-step linear embedding and a
-  bidirectional LSTM over the S tensors.
+  channels (:class:`RGBandCNN`);
+* ``rg2d_seq`` ``(S, K, C, C)`` goes through a per-step embedding shared by the
+  S tensors and a temporal layer over the S embeddings (:class:`RGSeqMix`).
 
-``make_encoder(spec)`` picks the right one from the observation spec.
+``make_encoder(spec)`` picks the right one from the observation spec;
+``make_encoder(spec, kind="conv")`` gives the original (v1) encoders
+(:class:`RGCNN`, :class:`RGBiLSTM`, parameters named as before), kept so that
+results can be compared; ``rg2d=`` / ``rg2d_seq=`` choose one block's encoder
+(:data:`RG2D_KINDS`, :data:`RG2D_SEQ_KINDS`). Runs trained with one encoder
+are not comparable with runs trained with another.
+
+What changed, and why (issue 10, item 1)
+----------------------------------------
+One SAC update runs each encoder six times over its input: forward for the
+policy on o and o', the critic on o, the target critic on o', and the weight
+gradients of the policy and the critic on o. On XLA:CPU the v1 encoders made a
+residual update ~10x (CNN) and ~20x (BiLSTM) the raw MLP update
+(``benchmarks/encoder_speed.py``). Three things were slow, and the new
+encoders avoid each:
+
+1. *Convolutions.* ``nn.Conv`` 3x3 stride 2 and above all its weight
+   gradient take XLA:CPU's generic convolution path; 2x2 patch convolutions
+   written as reshape + einsum are no better (the 6-d patch transposes of a
+   (C/2, 2, C/2, 2, K) view dominate). Only plain matmuls over contiguous
+   memory are fast.
+2. *Weight gradients of wide-input, narrow-output layers.* ``nn.Dense``
+   stores its kernel ``(in, out)``, so its weight gradient is ``x^T g``
+   (contracting the batch of a transposed operand): for ``x`` of 2048 x 4096
+   and 8 outputs that is ~8x slower on XLA:CPU than the same numbers as
+   ``g^T x`` with the kernel stored ``(out, in)`` (:class:`DenseT`).
+3. *The sequence model.* v1 embedded each whole K C^2 tensor into 64 units
+   (0.26 M multiply-adds per step at C = 32, 2.1 M per sample) and ran two LSTMs
+   as ``lax.scan`` loops of tiny matmuls, forward and backward.
+
+The new encoders keep the roles -- a CNN over the K x C x C tensor with the K
+depths as input channels; a per-step tensor embedding followed by a model over
+the S steps -- and change the formulation:
+
+* ``band`` (default for ``rg2d``, :class:`RGBandCNN`): two convolution layers
+  whose kernel equals their stride, then a dense layer. Layer 1 has kernel
+  (2, C) and stride (2, C): each filter reads a band of two rows of the C x C
+  map -- two channels' relations to all C channels, at all K depths -- and is
+  shared over the C/2 bands (8 filters); layer 2 has kernel (2, 1), stride
+  (2, 1) over the band axis (16 filters); then dense 32. With the input
+  channels-last (C, C, K) a band is contiguous memory, so each layer is one
+  matmul (:class:`BandConv`, equal to ``lax.conv_general_dilated`` with the
+  same OHWI kernel: ``tests/test_encoders.py``), with its kernel stored
+  ``(out, in)``. The replay hands the learner ``rg2d`` channels-last already
+  (its compact layout) and decodes it with a transpose that XLA folds into
+  this one, so no transpose is run. The output is 32 wide (v1: 64): each extra
+  encoder output widens the first layer of the policy and of both critics.
+* ``mix`` (default for ``rg2d_seq``, :class:`RGSeqMix`): the v1 per-step linear
+  embedding of each flattened K x C x C tensor, with 4 units instead of 64 and
+  the kernel stored ``(out, in)``; the BiLSTM is replaced by a 1-d temporal
+  mixing layer over the S = 8 steps (dense over the S x 4 concatenated
+  embeddings, kernel size S), 32 wide. The frames arrive channels-first, so the
+  per-step layer works on the flat tensor (no transpose).
+
+The flat ``features`` block (``action_rg``) has no encoder of its own (it goes
+into the MLP with the observation), so its cost is the MLP's.
+
+Where the cost stays: ``rg2d_seq`` is S K C^2 floats per observation (32 768
+at C = 32, 128 KB); reading it once per encoder pass is a floor that no
+encoder of the full sequence gets under (a parameter-free sum over it already
+costs ~0.7-0.9x a raw update in ``encoder_speed.py --floor``). Fewer passes
+need the learner's help (one encoder shared by actor and critic, or the replay
+handing over shared frames with indices), see the benchmark's docstring.
 """
 
 from __future__ import annotations
@@ -18,13 +80,21 @@ import flax.linen as nn
 import jax.numpy as jnp
 
 FLAT_KEYS = ("observation", "expert_action", "features")
+TENSOR_KEYS = ("rg2d", "rg2d_seq")
 
+RG2D_KINDS = ("band", "conv")        # default first
+RG2D_SEQ_KINDS = ("mix", "bilstm")   # default first
+KINDS = {"fast": ("band", "mix"), "conv": ("conv", "bilstm")}
+
+
+# ----------------------------------------------------------------------------
+# the original (v1) encoders: kind="conv"
+# ----------------------------------------------------------------------------
 
 class RGCNN(nn.Module):
-    """CNN over a (K, C, C) tensor: K depths as input channels.
+    """CNN over a (K, C, C) tensor: K depths as input channels (the v1 encoder).
 
-    Two stride-2 3x3 convolutions (8 and 16 filters) and a dense layer: small on
-    purpose, so one residual SAC update stays in the tens of milliseconds on CPU.
+    Two stride-2 3x3 convolutions (8 and 16 filters) and a dense layer.
     """
 
     features: Sequence[int] = (8, 16)
@@ -43,7 +113,7 @@ class RGCNN(nn.Module):
 
 
 class RGBiLSTM(nn.Module):
-    """Bidirectional LSTM over a sequence of RG tensors (S, K, C, C)."""
+    """Bidirectional LSTM over a sequence of RG tensors (S, K, C, C) (the v1 encoder)."""
 
     embed: int = 64
     hidden: int = 32
@@ -60,10 +130,119 @@ class RGBiLSTM(nn.Module):
         return out.reshape(lead + (2 * self.hidden,))
 
 
+# ----------------------------------------------------------------------------
+# the fast encoders (default): every layer one matmul, kernels stored (out, in)
+# ----------------------------------------------------------------------------
+
+def _fan_in_init(in_axes):
+    """LeCun normal over the fan-in of ``in_axes`` of an (out, ...) kernel (as nn.Dense / nn.Conv)."""
+    return nn.initializers.variance_scaling(1.0, "fan_in", "truncated_normal", in_axis=in_axes, out_axis=0)
+
+
+class DenseT(nn.Module):
+    """``nn.Dense`` with its kernel stored ``(features, in)``: the same function, but
+    XLA:CPU computes the weight gradient as ``g^T x``, several times faster than
+    ``x^T g`` when the input is wide and the output narrow."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, x):
+        kernel = self.param("kernel", _fan_in_init(-1), (self.features, x.shape[-1]))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        return jnp.einsum("...d,fd->...f", x, kernel.astype(x.dtype)) + bias
+
+
+class BandConv(nn.Module):
+    """A 2-d convolution with kernel (``band``, W) and stride (``band``, W), as a matmul.
+
+    Input channels-last ``(N, H, W, Cin)``; output ``(N, ceil(H / band), features)``
+    (the width axis, of size 1 after the convolution, is dropped). Rows are
+    zero-padded at the far end to a multiple of ``band``. The ``kernel``
+    parameter is ``(features, band, W, Cin)`` (OHWI), initialised as
+    ``nn.Conv``'s (LeCun normal over fan-in band*W*Cin); the result equals
+    ``lax.conv_general_dilated(x, kernel, (band, W), "VALID",
+    ("NHWC", "OHWI", "NHWC"))[:, :, 0]`` on the padded input.
+    """
+
+    features: int
+    band: int = 2
+
+    @nn.compact
+    def __call__(self, x):                       # (N, H, W, Cin)
+        pad = (-x.shape[1]) % self.band
+        if pad:
+            x = jnp.pad(x, ((0, 0), (0, pad), (0, 0), (0, 0)))
+        n, h, w, c = x.shape
+        kernel = self.param("kernel", _fan_in_init((1, 2, 3)), (self.features, self.band, w, c))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        bands = x.reshape(n, h // self.band, self.band * w * c)          # contiguous: no copy
+        y = jnp.einsum("nbd,fd->nbf", bands, kernel.reshape(self.features, -1).astype(x.dtype))
+        return y + bias
+
+
+class RGBandCNN(nn.Module):
+    """CNN over a (K, C, C) tensor, K depths as input channels, each layer one matmul.
+
+    Layer 1: :class:`BandConv` with kernel = stride = (``bands[0]``, C) --
+    bands of rows spanning the full width -- and ``features[0]`` filters;
+    further layers: kernel = stride = (``bands[i]``, 1) over the band axis;
+    ReLU after each; then a dense layer of ``out`` units, ReLU. Default:
+    (2, C) x 8 filters, (2, 1) x 16, dense 32: C x C -> C/2 bands -> C/4.
+    """
+
+    features: Sequence[int] = (8, 16)
+    bands: Sequence[int] = (2, 2)
+    out: int = 32
+
+    @nn.compact
+    def __call__(self, x):                       # (..., K, C, C)
+        if len(self.features) != len(self.bands) or not self.features:
+            raise ValueError(f"RGBandCNN: {len(self.features)} filter counts for {len(self.bands)} band sizes")
+        lead = x.shape[:-3]
+        x = jnp.moveaxis(x.reshape((-1,) + x.shape[-3:]), 1, -1)         # (N, C, C, K)
+        for i, (f, b) in enumerate(zip(self.features, self.bands)):
+            x = nn.relu(BandConv(f, b, name=f"BandConv_{i}")(x))          # (N, bands, f)
+            x = x[:, :, None, :]                                          # (N, bands, 1, f)
+        x = x.reshape(x.shape[0], -1)
+        x = nn.relu(nn.Dense(self.out)(x))
+        return x.reshape(lead + (self.out,))
+
+
+class RGSeqMix(nn.Module):
+    """A sequence of RG tensors (S, K, C, C): per-step embedding, then temporal mixing.
+
+    Each of the S tensors is flattened and embedded by one shared
+    :class:`DenseT` layer (``embed`` units, ReLU); the S embeddings, in order,
+    go through a dense layer of ``out`` units (ReLU): a 1-d temporal
+    convolution whose kernel spans the S steps.
+    """
+
+    embed: int = 4
+    out: int = 32
+
+    @nn.compact
+    def __call__(self, x):                       # (..., S, K, C, C)
+        lead, s = x.shape[:-4], x.shape[-4]
+        e = nn.relu(DenseT(self.embed, name="step")(x.reshape(lead + (s, -1))))   # (..., S, embed)
+        y = nn.relu(nn.Dense(self.out, name="temporal")(e.reshape(lead + (s * self.embed,))))
+        return y
+
+
+_RG2D = {"band": lambda: RGBandCNN(name="rg2d_band_cnn"), "conv": lambda: RGCNN(name="rg2d_cnn")}
+_RG2D_SEQ = {"mix": lambda: RGSeqMix(name="rg2d_seq_mix"), "bilstm": lambda: RGBiLSTM(name="rg2d_bilstm")}
+
+
 class RepresentationEncoder(nn.Module):
-    """Concatenate flat blocks with CNN / BiLSTM embeddings of tensor blocks."""
+    """Concatenate flat blocks with the embeddings of tensor blocks.
+
+    ``rg2d``: the encoder kind of the ``rg2d`` block (:data:`RG2D_KINDS`),
+    ``rg2d_seq``: of the ``rg2d_seq`` block (:data:`RG2D_SEQ_KINDS`).
+    """
 
     keys: Sequence[str]
+    rg2d: str = RG2D_KINDS[0]
+    rg2d_seq: str = RG2D_SEQ_KINDS[0]
 
     @nn.compact
     def __call__(self, obs):
@@ -71,18 +250,35 @@ class RepresentationEncoder(nn.Module):
         for k in self.keys:
             x = obs[k].astype(jnp.float32)
             if k == "rg2d":
-                parts.append(RGCNN(name="rg2d_cnn")(x))
+                parts.append(_RG2D[self.rg2d]()(x))
             elif k == "rg2d_seq":
-                parts.append(RGBiLSTM(name="rg2d_bilstm")(x))
+                parts.append(_RG2D_SEQ[self.rg2d_seq]()(x))
             else:
                 parts.append(x)
         return jnp.concatenate(parts, axis=-1)
 
 
-def make_encoder(spec):
-    """The encoder for an observation spec (dict of dm_env specs)."""
+def make_encoder(spec, kind="fast", *, rg2d=None, rg2d_seq=None):
+    """The encoder for an observation spec (dict of dm_env specs).
+
+    ``kind``: ``"fast"`` (default: :class:`RGBandCNN` for ``rg2d``,
+    :class:`RGSeqMix` for ``rg2d_seq``) or ``"conv"`` (the v1 encoders:
+    :class:`RGCNN`, :class:`RGBiLSTM`); ``rg2d`` / ``rg2d_seq`` override one
+    block's encoder (``"band"`` / ``"conv"``, ``"mix"`` / ``"bilstm"``).
+    """
+    if kind not in KINDS:
+        raise ValueError(f"unknown encoder kind {kind!r}; choose one of {sorted(KINDS)}")
+    rg2d = KINDS[kind][0] if rg2d is None else rg2d
+    rg2d_seq = KINDS[kind][1] if rg2d_seq is None else rg2d_seq
+    if rg2d not in RG2D_KINDS:
+        raise ValueError(f"unknown rg2d encoder {rg2d!r}; choose one of {list(RG2D_KINDS)}")
+    if rg2d_seq not in RG2D_SEQ_KINDS:
+        raise ValueError(f"unknown rg2d_seq encoder {rg2d_seq!r}; choose one of {list(RG2D_SEQ_KINDS)}")
     keys = [k for k in spec if k in FLAT_KEYS] + [k for k in spec if k not in FLAT_KEYS]
-    unknown = [k for k in keys if k not in FLAT_KEYS + ("rg2d", "rg2d_seq") and len(spec[k].shape) != 1]
+    unknown = [k for k in keys if k not in FLAT_KEYS + TENSOR_KEYS and len(spec[k].shape) != 1]
     if unknown:
         raise ValueError(f"no encoder for non-flat observation keys {unknown}")
-    return RepresentationEncoder(tuple(keys))
+    for k, rank in (("rg2d", 3), ("rg2d_seq", 4)):
+        if k in spec and len(spec[k].shape) != rank:
+            raise ValueError(f"observation key {k!r} must have {rank} dimensions, has shape {spec[k].shape}")
+    return RepresentationEncoder(tuple(keys), rg2d, rg2d_seq)
