@@ -2,8 +2,8 @@
 
 For each env and each variant below, a real ``SACAgent`` is built with the
 standard residual config (policy and critics 128x128, batch 256) on the
-representation's observation spec, with the encoder ``make_encoder`` gives it
-(as ``protocol.core.train_residual`` builds it):
+representation's observation spec (task ``<env>/stress``, a zero expert), with
+the encoder ``make_encoder`` gives it (as ``protocol.core.train_residual`` builds it):
 
   raw                          observation + expert action, MLP only
   action_rg                    + the flat RG features, MLP only
@@ -11,16 +11,6 @@ representation's observation spec, with the encoder ``make_encoder`` gives it
   action_rg2d_full band        + the (K, C, C) tensor, default band CNN
   action_rg2d_seq bilstm (v1)  + the (S, K, C, C) sequence, v1 BiLSTM (``kind="conv"``)
   action_rg2d_seq mix          + the (S, K, C, C) sequence, default per-step embedding + temporal mixing
-
-With ``--end-to-end N``, a second table per env times N steps of the training
-loop per round as well (``select_action``, the env step with the
-representation's features, replay add, ``agent.update()``: replay sample and
-update), the issue's "per training step" -- but that also counts the feature
-and replay costs, which are not the encoder's.
-
-With ``--floor``, two more rows: the tensor read by a parameter-free encoder
-(its sum times one weight, one output), the cost of merely reading the input
-in every encoder pass, which no encoder of the full tensor gets under.
 
 Two per-training-step costs of each agent are timed:
 
@@ -37,6 +27,16 @@ Two per-training-step costs of each agent are timed:
 step, the features and the replay sampling are not timed here: the same for
 both encoders of a representation, they are measured by
 ``benchmarks/features_speed.py`` and ``benchmarks/replay_memory.py``.
+
+With ``--floor``, two more rows per env: the tensor read by a parameter-free encoder
+(its sum times one weight, one output), the cost of merely reading the input
+in the encoder's forward passes, which no encoder of the full tensor gets under.
+
+With ``--end-to-end N``, a second table per env times N steps of the training
+loop per round as well (``select_action``, the env step with the
+representation's features, replay add, ``agent.update()``: replay sample and
+update), the issue's "per training step" -- but that also counts the feature
+and replay costs, which are not the encoder's.
 
 The variants of an env are timed in interleaved rounds (each round times every
 variant once, in alternating order); "x raw" is the median over rounds of

@@ -126,7 +126,7 @@ def test_band_cnn_is_the_cnn_written_with_lax_conv(c):
         return jax.nn.relu(jax.lax.conv_general_dilated(z, k, stride, "VALID", dimension_numbers=(
             "NHWC", "OHWI", "NHWC"), precision=hi) + p[layer]["bias"])
 
-    z = conv(jnp.moveaxis(x, 1, -1), "BandConv_0", (2, c))        # (N, C/2, 1, 8)
+    z = conv(jnp.moveaxis(x, 1, -1), "BandConv_0", (2, c))        # (N, C/2, 1, 4)
     z = conv(z, "BandConv_1", (2, 1))                               # (N, C/4, 1, 16)
     ref = jax.nn.relu(jnp.dot(z.reshape(5, -1), p["Dense_0"]["kernel"], precision=hi) + p["Dense_0"]["bias"])
     np.testing.assert_allclose(np.asarray(cnn.apply({"params": p}, x)), np.asarray(ref), rtol=1e-5, atol=1e-5)

@@ -16,18 +16,18 @@ are not comparable with runs trained with another.
 
 What changed, and why (issue 10, item 1)
 ----------------------------------------
-One SAC update runs each encoder six times over its input: forward for the
-policy on o and o', the critic on o, the target critic on o', and the weight
-gradients of the policy and the critic on o. On XLA:CPU the v1 encoders made a
-residual update ~10x (CNN) and ~20x (BiLSTM) the raw MLP update
-(``benchmarks/encoder_speed.py``). Three things were slow, and the new
+One SAC update reads each tensor block six times: the forward passes of the
+policy's encoder on o and o', the critic's on o and the target critic's on o',
+and the weight gradients of the policy's and the critic's encoders on o. On XLA:CPU the v1 encoders made a
+residual update 7-12x (CNN) and 20-34x (BiLSTM) the raw MLP update on walker2d
+and ant (``benchmarks/encoder_speed.py``). Three things were slow, and the new
 encoders avoid each:
 
 1. *Convolutions.* ``nn.Conv`` 3x3 stride 2 and above all its weight
    gradient take XLA:CPU's generic convolution path; 2x2 patch convolutions
-   written as reshape + einsum are no better (the 6-d patch transposes of a
-   (C/2, 2, C/2, 2, K) view dominate). Only plain matmuls over contiguous
-   memory are fast.
+   written as reshape + einsum are only ~2x faster, still ~5x raw (the 6-d
+   patch transposes of a (C/2, 2, C/2, 2, K) view dominate). Only plain
+   matmuls over contiguous memory are fast.
 2. *Weight gradients of wide-input, narrow-output layers.* ``nn.Dense``
    stores its kernel ``(in, out)``, so its weight gradient is ``x^T g``
    (contracting the batch of a transposed operand): for ``x`` of 2048 x 4096
@@ -45,8 +45,10 @@ the S steps -- and change the formulation:
   whose kernel equals their stride, then a dense layer. Layer 1 has kernel
   (2, C) and stride (2, C): each filter reads a band of two rows of the C x C
   map -- two channels' relations to all C channels, at all K depths -- and is
-  shared over the C/2 bands (8 filters); layer 2 has kernel (2, 1), stride
-  (2, 1) over the band axis (16 filters); then dense 32. With the input
+  shared over the C/2 bands (4 filters); layer 2 has kernel (2, 1), stride
+  (2, 1) over the band axis (16 filters); then dense 32. Layer 1 is the only
+  one that touches the K C^2 inputs, with 4 multiply-adds per input (v1: 8 x 9
+  / 4 = 18); it sets the cost, so its filters are few. With the input
   channels-last (C, C, K) a band is contiguous memory, so each layer is one
   matmul (:class:`BandConv`, equal to ``lax.conv_general_dilated`` with the
   same OHWI kernel: ``tests/test_encoders.py``), with its kernel stored
@@ -66,10 +68,12 @@ into the MLP with the observation), so its cost is the MLP's.
 
 Where the cost stays: ``rg2d_seq`` is S K C^2 floats per observation (32 768
 at C = 32, 128 KB); reading it once per encoder pass is a floor that no
-encoder of the full sequence gets under (a parameter-free sum over it already
-costs ~0.7-0.9x a raw update in ``encoder_speed.py --floor``). Fewer passes
-need the learner's help (one encoder shared by actor and critic, or the replay
-handing over shared frames with indices), see the benchmark's docstring.
+encoder of the full sequence gets under: a parameter-free sum over it, read
+in the four forward passes only, already costs ~0.7x (walker2d) to ~0.9x (ant)
+a raw update (``encoder_speed.py --floor``), and a learned first layer also
+reads it in its two weight gradients. Fewer passes need the learner's help: one first layer
+shared by actor and critic (SAC-AE style), or the policy's and critic's
+first-layer matmuls on the same input merged into one.
 """
 
 from __future__ import annotations
@@ -188,10 +192,10 @@ class RGBandCNN(nn.Module):
     bands of rows spanning the full width -- and ``features[0]`` filters;
     further layers: kernel = stride = (``bands[i]``, 1) over the band axis;
     ReLU after each; then a dense layer of ``out`` units, ReLU. Default:
-    (2, C) x 8 filters, (2, 1) x 16, dense 32: C x C -> C/2 bands -> C/4.
+    (2, C) x 4 filters, (2, 1) x 16, dense 32: C x C -> C/2 bands -> C/4.
     """
 
-    features: Sequence[int] = (8, 16)
+    features: Sequence[int] = (4, 16)
     bands: Sequence[int] = (2, 2)
     out: int = 32
 
