@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 
@@ -127,7 +128,8 @@ def _cmd_curves(args):
                                    [int(s) for s in args.seeds.split(",")],
                                    [int(c) for c in args.checkpoints.split(",")], mixture=args.mixture,
                                    version=args.version, eval_episodes=args.eval_episodes,
-                                   suites=args.suites.split(","))
+                                   suites=args.suites.split(","),
+                                   hyperparameters=json.loads(args.hyperparameters or "{}"))
         summary = curves.run_curves(specs, out, workers=args.workers)
         print(summary)
     rows = curves.collect(out)
@@ -226,6 +228,9 @@ def build_parser():
     cv.add_argument("--suites", default="eval-fixed")
     cv.add_argument("--version", default=None)
     cv.add_argument("--workers", type=int, default=1)
+    cv.add_argument("--hyperparameters", default=None,
+                    help='JSON merged over each baseline\'s hyperparameters, e.g. '
+                         '\'{"sac": {"critic_layer_norm": true}}\' or \'{"encoder": {"rg2d": "band"}}\'')
     cv.add_argument("--out", default=None, help="default leaderboard/curves/<version>")
     cv.add_argument("--collect-only", action="store_true", help="only gather the runs already there")
     cv.set_defaults(func=_cmd_curves)

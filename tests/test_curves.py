@@ -122,3 +122,17 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
 def test_collect_refuses_a_folder_without_runs(tmp_path):
     with pytest.raises(ValueError, match="no curve runs under"):
         curves.collect(str(tmp_path))
+
+
+def test_hyperparameters_are_merged_into_the_identity_and_the_key():
+    (base,) = curves.curve_specs(["hopper"], ["action_rg2d_full"], [0], [300])
+    (band,) = curves.curve_specs(["hopper"], ["action_rg2d_full"], [0], [300],
+                                 hyperparameters={"encoder": {"rg2d": "band"}})
+    (ln,) = curves.curve_specs(["hopper"], ["action_rg2d_full"], [0], [300],
+                               hyperparameters={"sac": {"batch_size": 64}})
+    assert base["identity"]["encoder"] == {"rg2d": "conv", "rg2d_seq": "bilstm"}
+    assert band["identity"]["encoder"] == {"rg2d": "band", "rg2d_seq": "bilstm"}
+    assert ln["identity"]["residual_sac"]["batch_size"] == 64
+    assert len({base["run_key"], band["run_key"], ln["run_key"]}) == 3
+    with pytest.raises(ValueError, match="hyperparameters.encoder: unknown block.*'rg3d'.*allowed"):
+        curves.curve_specs(["hopper"], ["raw"], [0], [300], hyperparameters={"encoder": {"rg3d": "band"}})

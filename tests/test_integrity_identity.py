@@ -317,7 +317,7 @@ def test_encoders_are_checked_where_they_are_chosen():
     from residual_bench.features.encoders import make_encoder
 
     assert benchmark.protocol("v2").encoders == {"rg2d": "conv", "rg2d_seq": "bilstm"}
-    with pytest.raises(ValueError, match="unknown rg2d encoder 'band'; allowed: \\['conv'\\]"):
-        make_encoder({}, rg2d="band")
-    with pytest.raises(ValueError, match="unknown rg2d_seq encoder 'lstm'; allowed: \\['bilstm'\\]"):
+    with pytest.raises(ValueError, match="unknown rg2d encoder 'bands'; choose one of \\['band', 'conv'\\]"):
+        make_encoder({}, rg2d="bands")
+    with pytest.raises(ValueError, match="unknown rg2d_seq encoder 'lstm'; choose one of \\['mix', 'bilstm'\\]"):
         make_encoder({}, rg2d_seq="lstm")

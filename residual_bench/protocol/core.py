@@ -47,7 +47,7 @@ from residual_bench.benchmark import Budget, protocol  # noqa: F401  (Budget re-
 from residual_bench.agents.loop import PassiveActor, evaluate_episode  # noqa: F401  (PassiveActor re-exported)
 
 __all__ = [
-    "Budget", "get_budget", "residual_config", "resolved_alpha", "eval_tasks",
+    "Budget", "get_budget", "residual_config", "resolved_alpha", "resolved_encoders", "eval_tasks",
     "code_version", "run_episode", "PassiveActor", "ZeroResidual", "residual_env",
     "expert_return", "expert_sha256", "folder_sha256", "run_identity",
     "make_representation", "make_rep_env", "entry_point", "policy_bytes", "train_residual", "paired_episodes", "evaluate_paired",
@@ -84,6 +84,20 @@ def resolved_alpha(hyperparameters, version=None) -> float:
     else the version's standard alpha."""
     alpha = (hyperparameters or {}).get("alpha")
     return float(protocol(version).alpha if alpha is None else alpha)
+
+
+def resolved_encoders(hyperparameters, version=None) -> dict:
+    """The tensor-block encoders of a run: the version's (``protocol(version).encoders``)
+    with ``hyperparameters["encoder"]`` (e.g. ``{"rg2d": "band"}``) over them."""
+    from residual_bench.benchmark import DEFAULT_ENCODERS
+
+    asked = (hyperparameters or {}).get("encoder") or {}
+    if not isinstance(asked, dict):
+        raise ValueError(f"hyperparameters.encoder must be a table, got {asked!r}")
+    unknown = sorted(set(asked) - set(DEFAULT_ENCODERS))
+    if unknown:
+        raise ValueError(f"hyperparameters.encoder: unknown block(s) {unknown}; allowed: {sorted(DEFAULT_ENCODERS)}")
+    return {**protocol(version).encoders, **asked}
 
 
 def eval_tasks(env, budget, version=None):
@@ -234,7 +248,7 @@ def run_identity(spec) -> dict:
         steps = int(spec.get("train_steps") or b.train_steps)
         config = residual_config(b, version=version, **_sac_overrides(hp))
         ident.update(train_steps=steps, residual_sac=_jsonable(dataclasses.asdict(config)),
-                     encoder=_jsonable(protocol(version).encoders),
+                     encoder=_jsonable(resolved_encoders(hp, version)),
                      representation_kwargs=_jsonable(dict(hp.get("representation") or {})))
     else:  # agents train their own way: no residual SAC here
         ident.update(train_steps=None, residual_sac=None, encoder=None, representation_kwargs=None)
@@ -318,7 +332,7 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
     train_env = make_rep_env(residual_env(task, int(spec["seed"]), alpha=resolved_alpha(hp, version)),
                              spec, factory)
     env_spec = make_environment_spec(train_env)
-    encoder = make_encoder(env_spec.observations, **protocol(version).encoders)
+    encoder = make_encoder(env_spec.observations, **resolved_encoders(hp, version))
     agent = SACAgent(env_spec, config, seed=int(spec["seed"]), encoder=encoder)
     t0 = time.time()
     loop = EnvironmentLoop(train_env, agent, logger=log)

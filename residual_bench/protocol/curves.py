@@ -26,6 +26,7 @@ checkpoints are part of its key. Files, under ``out`` (default
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import io
 import json
@@ -62,10 +63,21 @@ def _positive_ints(name, values):
     return [int(v) for v in vals]
 
 
+def _merge(base, over):
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def curve_specs(envs, representations, seeds, checkpoints, *, mixture="train-mixed", version=None,
-                eval_episodes=5, suites=("eval-fixed",)):
+                eval_episodes=5, suites=("eval-fixed",), hyperparameters=None):
     """One curve run spec per env x representation x seed (seed-major order:
-    every representation's seed 0 first, so partial sweeps compare like with like)."""
+    every representation's seed 0 first, so partial sweeps compare like with like).
+
+    ``hyperparameters`` (e.g. ``{"sac": {"critic_layer_norm": True}}`` or
+    ``{"encoder": {"rg2d": "band"}}``) are merged over each baseline's own;
+    they are part of the runs' identity, hence of their keys."""
     from residual_bench.protocol import submission
     from residual_bench.protocol.api import _adapt_manifest
     from residual_bench.protocol.store import run_id_for
@@ -95,6 +107,9 @@ def curve_specs(envs, representations, seeds, checkpoints, *, mixture="train-mix
                                      f"{sorted(p.name for p in root.iterdir())}")
                 man = _adapt_manifest(submission.load_manifest(folder), CURVE_BUDGET, [env], [mixture],
                                       seeds=[seed], version=version)
+                if hyperparameters:
+                    man = dataclasses.replace(man, hyperparameters=_merge(man.hyperparameters,
+                                                                          hyperparameters))
                 (spec,) = submission.run_specs(man, tasks, eval_seeds, entry=man.name, folder=man.folder,
                                                train_steps=cps[-1])
                 rid = run_id_for(spec["entry"], env, mixture, spec["representation"], seed, spec["budget"],

@@ -85,7 +85,7 @@ def residual_actor(row, policy, spec, factory, task, seed):
     config = dataclasses.replace(SACConfig(**cfg), max_replay_size=1000, min_replay_size=1000)
     env = core.make_rep_env(core.residual_env(task, seed, alpha=ident["alpha"]), spec, factory)
     env_spec = make_environment_spec(env)
-    encoder = make_encoder(env_spec.observations, **(ident.get("encoder") or {}))
+    encoder = make_encoder(env_spec.observations, **ident["encoder"])
     agent = SACAgent(env_spec, config, seed=int(row["seed"]), encoder=encoder)
     template = agent.learner.get_variables(["policy"])[0]
     try:
