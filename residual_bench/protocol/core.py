@@ -214,6 +214,13 @@ def _sac_overrides(hp):
     return {k: tuple(v) if isinstance(v, list) else v for k, v in dict(hp.get("sac") or {}).items()}
 
 
+#: SACConfig fields added after runs were first identified (the residual-recipe
+#: options), with their defaults: left out of ``residual_sac`` while at the
+#: default, so a run made before they existed -- necessarily at the default --
+#: keeps its id, and any run that sets one is told apart.
+_LATER_SAC_FIELDS = {"critic_layer_norm": False, "delta_l2": 0.0, "critic_warmup_updates": 0}
+
+
 def run_identity(spec) -> dict:
     """Every input of a run spec that changes its result (``store.IDENTITY_FIELDS``).
 
@@ -247,7 +254,11 @@ def run_identity(spec) -> dict:
     if spec["kind"] == "representation":
         steps = int(spec.get("train_steps") or b.train_steps)
         config = residual_config(b, version=version, **_sac_overrides(hp))
-        ident.update(train_steps=steps, residual_sac=_jsonable(dataclasses.asdict(config)),
+        sac = dataclasses.asdict(config)
+        for k, default in _LATER_SAC_FIELDS.items():
+            if sac[k] == default:
+                del sac[k]
+        ident.update(train_steps=steps, residual_sac=_jsonable(sac),
                      encoder=_jsonable(resolved_encoders(hp, version)),
                      representation_kwargs=_jsonable(dict(hp.get("representation") or {})))
     else:  # agents train their own way: no residual SAC here

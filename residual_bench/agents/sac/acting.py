@@ -153,12 +153,20 @@ class SACAgent:
         self._rng = np.random.default_rng(seed)
         self._last_obs = self._next_obs = self._spec = None
         self.num_observed = 0
+        self.num_updates = 0
+        self._warmup_actor = None
 
     # Acme Actor interface
     def select_action(self, observation):
         spec, self._spec = self._spec, None
         if self.config.random_warmup and len(self.replay) < self.config.min_replay_size:
             return self._rng.uniform(-1.0, 1.0, size=self._low.shape)
+        if self.num_updates < self.config.critic_warmup_updates:
+            # critic burn-in: the deterministic action of the (frozen) initial policy
+            if self._warmup_actor is None:
+                self._warmup_actor = SACActor(self.networks, params=self.learner.get_variables(["policy"])[0],
+                                              deterministic=True)
+            return self._warmup_actor.select_action(observation)
         if (spec is not None and spec[0] is observation and spec[4] is self.learner.state
                 and spec[5] is self.actor._key and _same_leaves(spec[1], _f32_leaves(observation))):
             action, self.actor._key = spec[2], spec[3]     # computed by the last update (see update)
@@ -195,7 +203,8 @@ class SACAgent:
             n = self.config.updates_per_step
             nxt = self._next_obs
             for i in range(n):
-                if i == n - 1 and nxt is not None:
+                self.num_updates += 1
+                if i == n - 1 and nxt is not None and self.num_updates >= self.config.critic_warmup_updates:
                     leaves = _f32_leaves(nxt)
                     act_obs = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(nxt), leaves)
                     old_key = self.actor._key

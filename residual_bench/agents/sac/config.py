@@ -55,6 +55,19 @@ class SACConfig:
       their memory; lossy (relative rounding <= 2**-11), so training is not
       bit-identical to the default float32 storage. Not in Acme.
 
+    Residual-RL recipe options (issue 12 §2; all off by default, so the
+    default update is unchanged):
+
+    * ``critic_layer_norm``: LayerNorm after each hidden layer of both critics
+      (before the ReLU).
+    * ``delta_l2``: adds ``delta_l2 * mean(sum(a**2))`` to the actor loss, an L2
+      penalty on the policy's (residual) action ``a = delta``.
+    * ``critic_warmup_updates``: for the first N learner updates only the
+      critics learn (the policy and the temperature stay at their initial
+      values), and until then the training actor takes its deterministic
+      action -- ``delta = 0`` with ``zero_init_last`` -- so the critics first
+      learn the value of the expert alone (residual-RL "critic burn-in").
+
     Sequences given for ``hidden_sizes`` are stored as tuples (the config is
     hashable, which lets agents with equal configs share compiled updates).
     """
@@ -77,6 +90,9 @@ class SACConfig:
     min_scale: float = 1e-3
     updates_per_step: int = 1
     replay_float16: bool = False
+    critic_layer_norm: bool = False
+    delta_l2: float = 0.0
+    critic_warmup_updates: int = 0
 
     def __post_init__(self):
         for name in ("hidden_sizes", "critic_hidden_sizes"):
@@ -116,7 +132,12 @@ class SACConfig:
                 continue
             if not v or not all(_is_int(h) and h > 0 for h in v):
                 raise ValueError(f"SACConfig.{name} = {v!r}: must be a non-empty sequence of positive ints")
-        for name in ("random_warmup", "zero_init_last", "replay_float16"):
+        if not _is_real(self.delta_l2) or not 0 <= self.delta_l2 < math.inf:
+            raise ValueError(f"SACConfig.delta_l2 = {self.delta_l2!r}: must be a non-negative finite float")
+        if not _is_int(self.critic_warmup_updates) or self.critic_warmup_updates < 0:
+            raise ValueError(f"SACConfig.critic_warmup_updates = {self.critic_warmup_updates!r}: "
+                             f"must be a non-negative int")
+        for name in ("random_warmup", "zero_init_last", "replay_float16", "critic_layer_norm"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"SACConfig.{name} = {getattr(self, name)!r}: must be a bool")
 

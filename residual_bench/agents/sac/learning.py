@@ -64,7 +64,10 @@ def _parts(networks, config, target_entropy):
         loc, scale = policy.apply(policy_params, obs)
         a, logp = nets.sample_and_log_prob(loc, scale, key)
         q = jnp.min(critic.apply(q_params, obs, a), axis=-1)
-        return jnp.mean(alpha * logp - q), -jnp.mean(logp)
+        loss = jnp.mean(alpha * logp - q)
+        if config.delta_l2 > 0:    # an L2 penalty on the residual action
+            loss = loss + config.delta_l2 * jnp.mean(jnp.sum(jnp.square(a), axis=-1))
+        return loss, -jnp.mean(logp)
 
     def policy_part(state: TrainingState, batch):
         key, k_alpha, k_critic, k_actor = jax.random.split(state.key, 4)
@@ -77,8 +80,14 @@ def _parts(networks, config, target_entropy):
         log_alpha = optax.apply_updates(state.log_alpha, upd)
         upd, policy_opt = opt_p.update(p_grad, state.policy_opt)
         policy_params = optax.apply_updates(state.policy_params, upd)
-        out = dict(policy_params=policy_params, log_alpha=log_alpha, policy_opt=policy_opt,
-                   alpha_opt=alpha_opt, key=key, steps=state.steps + 1)
+        learned = dict(policy_params=policy_params, log_alpha=log_alpha, policy_opt=policy_opt,
+                       alpha_opt=alpha_opt)
+        if config.critic_warmup_updates > 0:   # critic burn-in: policy and temperature wait
+            frozen = state.steps < config.critic_warmup_updates
+            learned = jax.tree_util.tree_map(lambda new, old: jnp.where(frozen, old, new), learned,
+                                             dict(policy_params=state.policy_params, log_alpha=state.log_alpha,
+                                                  policy_opt=state.policy_opt, alpha_opt=state.alpha_opt))
+        out = dict(learned, key=key, steps=state.steps + 1)
         metrics = {"actor_loss": p_loss, "alpha_loss": a_loss, "alpha": alpha, "entropy": entropy}
         return out, k_critic, metrics
 

@@ -55,11 +55,15 @@ class FlatEncoder(nn.Module):
 
 class MLP(nn.Module):
     sizes: Sequence[int]
+    layer_norm: bool = False   # LayerNorm after each hidden Dense, before the ReLU
 
     @nn.compact
     def __call__(self, x):
         for s in self.sizes:
-            x = nn.relu(nn.Dense(s, kernel_init=nn.initializers.variance_scaling(1.0, "fan_in", "uniform"))(x))
+            x = nn.Dense(s, kernel_init=nn.initializers.variance_scaling(1.0, "fan_in", "uniform"))(x)
+            if self.layer_norm:
+                x = nn.LayerNorm()(x)
+            x = nn.relu(x)
         return x
 
 
@@ -83,12 +87,13 @@ class Policy(nn.Module):
 class DoubleCritic(nn.Module):
     hidden_sizes: Sequence[int] = (256, 256)
     encoder: nn.Module = FlatEncoder()
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, obs, action):
         x = jnp.concatenate([self.encoder(obs), action.astype(jnp.float32)], axis=-1)
-        q1 = nn.Dense(1)(MLP(self.hidden_sizes, name="q1")(x))
-        q2 = nn.Dense(1)(MLP(self.hidden_sizes, name="q2")(x))
+        q1 = nn.Dense(1)(MLP(self.hidden_sizes, self.layer_norm, name="q1")(x))
+        q2 = nn.Dense(1)(MLP(self.hidden_sizes, self.layer_norm, name="q2")(x))
         return jnp.concatenate([q1, q2], axis=-1)  # (..., 2)
 
 
@@ -127,7 +132,8 @@ class SACNetworks:
         self.action_dim = int(action_dim)
         self.policy = Policy(self.action_dim, tuple(config.hidden_sizes), enc,
                              config.zero_init_last, config.min_scale)
-        self.critic = DoubleCritic(tuple(config.critic_hidden_sizes or config.hidden_sizes), cenc)
+        self.critic = DoubleCritic(tuple(config.critic_hidden_sizes or config.hidden_sizes), cenc,
+                                   bool(config.critic_layer_norm))
 
     def _key(self):
         return (self.action_dim, self.policy, self.critic)
