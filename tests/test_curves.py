@@ -115,6 +115,8 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
     diffs = np.array([float(r["diff"]) for r in rows if r["checkpoint"] == "600"])
     assert float(summary[1]["mean_diff"]) == pytest.approx(diffs.mean(), abs=0.01)
     assert (tmp_path / "curves" / "curve_hopper.png").stat().st_size > 1000
+    # one seed, no oracle: no budget is supported, and BUDGETS.md says so
+    assert "quick: **not reached**" in (tmp_path / "curves" / "BUDGETS.md").read_text()
     with open(tmp_path / "curves" / "curves.csv") as f:
         assert len(list(csv.DictReader(f))) == 10
 
@@ -136,3 +138,25 @@ def test_hyperparameters_are_merged_into_the_identity_and_the_key():
     assert len({base["run_key"], band["run_key"], ln["run_key"]}) == 3
     with pytest.raises(ValueError, match="hyperparameters.encoder: unknown block.*'rg3d'.*allowed"):
         curves.curve_specs(["hopper"], ["raw"], [0], [300], hyperparameters={"encoder": {"rg3d": "band"}})
+
+
+def _rows(env, rep, cp, diffs, runs=3):
+    return [{"env": env, "mixture": "train-mixed", "representation": rep, "checkpoint": cp,
+             "diff": d, "run_key": f"{rep}{i % runs}"} for i, d in enumerate(diffs)]
+
+
+def test_budget_rule_finds_quick_where_oracle_and_best_beat_raw_and_standard_where_flat():
+    rng = np.random.default_rng(0)
+    rows = []
+    # means per checkpoint: raw harms throughout; oracle and action_rg rise then flatten
+    means = {"raw": (-300, -200, -150, -150), "oracle": (-100, 200, 400, 410),
+             "action_rg": (-200, 50, 300, 305), "history": (-250, -100, 0, 10)}
+    for rep, ms in means.items():
+        for cp, m in zip((25000, 50000, 100000, 200000), ms):
+            rows += _rows("hopper", rep, cp, m + rng.normal(0, 50, 30))
+    (r,) = curves.budget_rule(rows)
+    assert r["quick"] == 50000 and r["standard"] == 100000
+    # with fewer than 3 seeds nothing qualifies
+    few = [dict(x, run_key=x["representation"]) for x in rows]
+    (r2,) = curves.budget_rule(few)
+    assert r2["quick"] is None and r2["standard"] is None and "1 seed(s)" in r2["why"][50000]

@@ -336,6 +336,99 @@ def _plot(summary, env, path):
     checkpoint.atomic_write(path, buf.getvalue())
 
 
+def _welch(a, b):
+    """Mean of ``a`` minus mean of ``b`` and its 95% Welch interval."""
+    import scipy.stats
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    d = a.mean() - b.mean()
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    se = np.sqrt(va + vb)
+    if se == 0:
+        return d, d, d
+    dof = (va + vb) ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1))
+    half = float(scipy.stats.t.ppf(0.975, dof)) * se
+    return d, d - half, d + half
+
+
+def budget_rule(rows, *, reference="raw", privileged=("oracle",), min_runs=3):
+    """The budgets the curves support, per (env, mixture), as the board issue defines them.
+
+    ``quick``: the smallest checkpoint at which both the privileged oracle and
+    the best non-privileged representation (other than ``reference``) have a
+    fixed-suite diff whose 95% t-interval is above 0 *and* exceeds the
+    reference's (95% Welch interval of the difference above 0), each with at
+    least ``min_runs`` training seeds. ``standard``: the first checkpoint at or
+    after ``quick`` from which neither curve gains more, at the next checkpoint,
+    than the half-width of its own interval (the curves have flattened).
+    Returns one dict per (env, mixture) with ``quick``, ``standard`` (None when
+    not reached within the checkpoints measured) and a ``why`` per checkpoint."""
+    groups = {}
+    for r in rows:
+        groups.setdefault((r["env"], r["mixture"]), {}).setdefault(r["representation"], {}).setdefault(
+            int(r["checkpoint"]), []).append(r)
+    out = []
+    for (env, mix), reps in sorted(groups.items()):
+        cps = sorted({c for by_cp in reps.values() for c in by_cp})
+        res = {"env": env, "mixture": mix, "quick": None, "standard": None, "why": {}}
+
+        def stats(rep, c):
+            eps = reps.get(rep, {}).get(c, [])
+            d = np.array([float(e["diff"]) for e in eps])
+            runs = len({e["run_key"] for e in eps})
+            return d, runs
+
+        def passes(rep, c):
+            d, runs = stats(rep, c)
+            ref, ref_runs = stats(reference, c)
+            if runs < min_runs or ref_runs < min_runs or d.size < 2 or ref.size < 2:
+                return False, f"{rep}: {runs} seed(s)"
+            m = d.mean()
+            half = float(np.std(d, ddof=1) / np.sqrt(d.size)) * 1.96
+            gap, lo, _ = _welch(d, ref)
+            ok = (m - half > 0) and lo > 0
+            return ok, f"{rep} {m:+.0f} (vs {reference} {gap:+.0f}, Welch low {lo:+.0f})"
+
+        candidates = [rep for rep in reps if rep != reference and rep not in privileged]
+        for c in cps:
+            best = max(candidates, key=lambda rep: stats(rep, c)[0].mean() if stats(rep, c)[0].size else -np.inf,
+                       default=None)
+            checks = [passes(p, c) for p in privileged if p in reps] + ([passes(best, c)] if best else [])
+            res["why"][c] = "; ".join(w for _, w in checks) or "no representation besides the reference"
+            if res["quick"] is None and checks and len(checks) == len([p for p in privileged if p in reps]) + 1 \
+                    and all(ok for ok, _ in checks):
+                res["quick"] = c
+        if res["quick"] is not None:
+            later = [c for c in cps if c >= res["quick"]]
+            for c, nxt in zip(later, later[1:]):
+                flat = True
+                for rep in [p for p in privileged if p in reps] + candidates:
+                    d, _ = stats(rep, c)
+                    d2, _ = stats(rep, nxt)
+                    if d.size > 1 and d2.size and d2.mean() - d.mean() > 1.96 * np.std(d, ddof=1) / np.sqrt(d.size):
+                        flat = False
+                if flat:
+                    res["standard"] = c
+                    break
+        out.append(res)
+    return out
+
+
+def _budgets_md(rules):
+    lines = ["# Budgets from the learning curves", "",
+             "Made by `residual-bench curves` (`protocol.curves.budget_rule`): `quick` is the smallest "
+             "checkpoint where the oracle and the best non-privileged representation both have a fixed-suite "
+             "diff with a 95% interval above 0 that also exceeds raw's (Welch 95% interval of the difference "
+             "above 0), with >= 3 training seeds each; `standard` is where neither curve gains more than its "
+             "interval's half-width at the next checkpoint.", ""]
+    for r in rules:
+        q = r["quick"] if r["quick"] is not None else "not reached"
+        st = r["standard"] if r["standard"] is not None else "not reached"
+        lines += [f"## {r['env']} ({r['mixture']})", "", f"- quick: **{q}**", f"- standard: **{st}**", ""]
+        lines += [f"  - {c}: {w}" for c, w in sorted(r["why"].items())] + [""]
+    return "\n".join(lines)
+
+
 def collect(out):
     """Gather every run's episodes under ``out`` into ``curves.csv``, write
     ``summary.csv`` and one ``curve_<env>.png`` per env; returns the summary rows."""
@@ -355,4 +448,5 @@ def collect(out):
     _write_csv(os.path.join(out, "summary.csv"), SUMMARY_COLUMNS, summary)
     for env in sorted({r["env"] for r in summary}):
         _plot(summary, env, os.path.join(out, f"curve_{env}.png"))
+    checkpoint.atomic_write(os.path.join(out, "BUDGETS.md"), _budgets_md(budget_rule(rows)))
     return summary
