@@ -159,6 +159,16 @@ def _cmd_verify(args):
     return 0
 
 
+def _cmd_reproduce(args):
+    from residual_bench.protocol import api
+    from residual_bench.protocol.board.reproduction import write_reproduction
+
+    path, results = write_reproduction(api.leaderboard_dir(args.out), budget=args.budget, version=args.version)
+    done = sum(r["ours"] is not None for r in results)
+    print(f"wrote {path}: {done} of {len(results)} paper rows measured")
+    return 0
+
+
 def _cmd_board(args):
     from residual_bench.protocol import api
 
@@ -244,6 +254,12 @@ def build_parser():
                     help="allowed |re-run - stored| return (default 0: exact, same platform)")
     vf.add_argument("--submission", default=None, help="a third-party entry's submission folder")
     vf.set_defaults(func=_cmd_verify)
+    rp = sub.add_parser("reproduce", help="the paper's headline rows beside this benchmark's values "
+                        "(leaderboard/REPRODUCTION.md)")
+    rp.add_argument("--out", default=None, help="board folder (default ./leaderboard)")
+    rp.add_argument("--budget", default=None, help="the budget whose runs count (default: the largest with runs)")
+    rp.add_argument("--version", default=None)
+    rp.set_defaults(func=_cmd_reproduce)
     bd = sub.add_parser("board", help="render leaderboard/README.md and index.html from the entries")
     bd.add_argument("--out", default=None)
     bd.set_defaults(func=_cmd_board)

@@ -1,0 +1,149 @@
+"""The paper's headline rows beside this benchmark's values: ``leaderboard/REPRODUCTION.md``.
+
+The rows are data (``leaderboard/paper_rows.toml``). For each, this
+benchmark's value comes from the board's shipped runs (``runs/<id>.json`` of
+every entry under ``entries/``): the runs of the same representation (and
+representation kwargs), env and training mixture at one budget; per run the
+mean paired diff on the row's task (the benchmark version's canonical id),
+then mean +- SD over runs, the 95% t-interval over runs, n = runs -- the
+paper's own unit (2-3 training seeds). A row with no runs says what is
+missing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+
+import numpy as np
+
+from residual_bench._resources import data_dir
+from residual_bench.protocol import export
+from residual_bench.protocol.aggregate import canonical_task
+from residual_bench.protocol.stats import summarize
+
+__all__ = ["paper_rows", "reproduce", "render_reproduction", "write_reproduction"]
+
+_ROW_KEYS = {"env", "task", "representation", "mixture", "mean", "sd", "ci", "label", "representation_kwargs"}
+BUDGET_ORDER = ("paper", "standard", "quick")   # largest first; smoke is a pipeline check, never a value
+
+
+def paper_rows(path=None):
+    """The paper's rows (validated) from ``leaderboard/paper_rows.toml``."""
+    path = path or os.path.join(data_dir("leaderboard"), "paper_rows.toml")
+    with open(path, "rb") as f:
+        rows = tomllib.load(f).get("row", [])
+    for i, r in enumerate(rows):
+        unknown = sorted(set(r) - _ROW_KEYS)
+        missing = sorted({"env", "task", "representation", "mixture", "mean", "sd"} - set(r))
+        if unknown or missing:
+            raise ValueError(f"{path}: row {i}: unknown key(s) {unknown}, missing {missing}; "
+                             f"allowed: {sorted(_ROW_KEYS)}")
+    return rows
+
+
+def _board_runs(board_dir):
+    """Every run (row, episodes) of the entries under ``board_dir/entries``."""
+    entries_dir = os.path.join(board_dir, "entries")
+    out = {}
+    if not os.path.isdir(entries_dir):
+        return out
+    for name in sorted(os.listdir(entries_dir)):
+        if not name.endswith(".json"):
+            continue
+        with open(os.path.join(entries_dir, name), encoding="utf-8") as f:
+            data = json.load(f)
+        for rid in data.get("run_ids") or []:
+            try:
+                row, episodes, _ = export.read_run(board_dir, rid)
+            except export.ExportError:
+                continue          # an entry whose runs were not shipped has no value here
+            out[rid] = (row, episodes)
+    return out
+
+
+def reproduce(board_dir=None, *, budget=None, version=None, rows=None):
+    """One dict per paper row: the paper's numbers beside ours (see the module doc).
+
+    ``budget``: the budget whose runs count (default: for each row the largest
+    of paper / standard / quick that has runs). ``version``: the benchmark
+    version (default: the latest)."""
+    import residual_bench.benchmark as benchmark
+
+    version = benchmark.normalize_version(version)
+    board_dir = board_dir or data_dir("leaderboard")
+    runs = _board_runs(board_dir)
+    out = []
+    for r in rows if rows is not None else paper_rows():
+        task = canonical_task(f"{r['env']}/{r['task']}", version)
+        kwargs = r.get("representation_kwargs") or {}
+        match = [(row, eps) for row, eps in runs.values()
+                 if row["env"] == r["env"] and row["representation"] == r["representation"]
+                 and row["mixture"] == r["mixture"] and row["benchmark_version"] == version
+                 and (row["identity"].get("representation_kwargs") or {}) == kwargs
+                 and row["budget"] != "smoke" and (budget is None or row["budget"] == budget)]
+        budgets = [b for b in BUDGET_ORDER if any(row["budget"] == b for row, _ in match)]
+        res = dict(r, task_id=task, budget=None, n=0, ours=None, sign_agrees=None)
+        if budgets:
+            b = budgets[0]
+            per_run = [float(np.mean([e["return_residual"] - e["return_expert"] for e in eps if e["task"] == task]))
+                       for row, eps in match if row["budget"] == b and any(e["task"] == task for e in eps)]
+            if per_run:
+                s = summarize(per_run)
+                res.update(budget=b, n=s.n, ours=s.to_dict(),
+                           sign_agrees=bool(np.sign(s.mean) == np.sign(r["mean"])))
+        out.append(res)
+    return out
+
+
+def _fmt(x):
+    return "—" if x is None or not np.isfinite(x) else f"{x:+.1f}"
+
+
+def render_reproduction(results, version):
+    lines = [
+        "# Reproduction: the paper's headline rows beside this benchmark", "",
+        f"Benchmark version **{version}**. Our value: per training run the mean paired diff on the task, "
+        "then mean ± SD and the 95% t-interval over runs (n = runs), from the board's shipped runs at the "
+        "largest budget that has them (smoke never counts). Made by `residual-bench reproduce`.", "",
+        "Where our tasks differ from the paper's: the tasks are v2's (graded delay, coupled mismatch, "
+        "recalibrated stress; `tasks/v2/CALIBRATION.md`), the experts are ours (`agents/experts/`), and "
+        "the residual recipe is the version's `protocol.toml`.", "",
+        "| env, task | representation (training) | paper | ours: mean ± SD | 95% CI | n | budget | sign agrees |",
+        "| --- | --- | ---: | ---: | --- | ---: | --- | --- |",
+    ]
+    missing = 0
+    for r in results:
+        label = r.get("label") or r["representation"]
+        paper = f"{r['mean']:+.1f} ± {r['sd']:.1f}"
+        if r.get("ci"):
+            paper += f", CI [{r['ci'][0]:+.1f}, {r['ci'][1]:+.1f}]"
+        o = r["ours"]
+        if o is None:
+            missing += 1
+            lines.append(f"| {r['env']} {r['task']} | {label} ({r['mixture']}) | {paper} | not measured yet | "
+                         f"| 0 | | |")
+            continue
+        sd = "—" if not np.isfinite(o["sd"]) else f"{o['sd']:.1f}"
+        lines.append(f"| {r['env']} {r['task']} | {label} ({r['mixture']}) | {paper} | {_fmt(o['mean'])} ± {sd} | "
+                     f"[{_fmt(o['ci95_low'])}, {_fmt(o['ci95_high'])}] | {o['n']} | {r['budget']} | "
+                     f"{'yes' if r['sign_agrees'] else 'no'} |")
+    lines += ["", f"{len(results) - missing} of {len(results)} rows measured."]
+    if missing:
+        lines.append("A row not measured yet needs its entry trained on its mixture at a non-smoke budget "
+                     "(`residual-bench baselines --budget quick --envs ENV --representations REP --mixtures MIX`).")
+    return "\n".join(lines) + "\n"
+
+
+def write_reproduction(board_dir=None, *, budget=None, version=None):
+    """Write ``REPRODUCTION.md`` in the board folder; returns ``(path, results)``."""
+    import residual_bench.benchmark as benchmark
+    from residual_bench.agents import checkpoint
+
+    version = benchmark.normalize_version(version)
+    board_dir = board_dir or data_dir("leaderboard")
+    results = reproduce(board_dir, budget=budget, version=version)
+    path = os.path.join(board_dir, "REPRODUCTION.md")
+    checkpoint.atomic_write(path, render_reproduction(results, version))
+    return path, results

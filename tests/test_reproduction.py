@@ -1,0 +1,90 @@
+"""REPRODUCTION.md (issue 12 §5): the paper's rows beside ours, from the board's
+shipped runs; per-run means, then mean ± SD and a t-interval over runs."""
+
+import json
+
+import numpy as np
+import pytest
+
+from residual_bench.protocol import export
+from residual_bench.protocol.board.reproduction import paper_rows, render_reproduction, reproduce
+from residual_bench.protocol.stats import summarize
+from residual_bench.protocol.store import ResultsStore
+
+
+def _run(store, entry, rep, seed, budget, diffs, task="hopper/nonlinear-v2", kwargs=None, mixture="train-mixed"):
+    eps = [{"task": task, "eval_seed": 10000 + i, "return_residual": 1000.0 + d, "return_expert": 1000.0}
+           for i, d in enumerate(diffs)]
+    eps.append({"task": "hopper/clean-v2", "eval_seed": 10000, "return_residual": 5.0, "return_expert": 0.0})
+    return store.record_run({"entry": entry, "env": "hopper", "mixture": mixture, "representation": rep,
+                             "seed": seed, "budget": budget, "benchmark_version": "v2", "code_version": None,
+                             "identity": {"representation_kwargs": kwargs or {}}}, eps)
+
+
+@pytest.fixture
+def board(tmp_path):
+    out = tmp_path / "leaderboard"
+    with ResultsStore(str(tmp_path / "s.sqlite")) as store:
+        ids = {"quick": [_run(store, "action_rg2d_seq", "action_rg2d_seq", s, "quick", [10.0 * (s + 1), 30.0 * (s + 1)])
+                         for s in range(3)],
+               "smoke": [_run(store, "action_rg2d_seq", "action_rg2d_seq", s, "smoke", [-500.0]) for s in range(2)],
+               "kw": [_run(store, "phase_action_rg", "phase_action_rg", s, "quick", [7.0], kwargs={"keep": 12})
+                      for s in range(2)],
+               "other_kw": [_run(store, "phase_action_rg_all", "phase_action_rg", 0, "quick", [-99.0])]}
+        for name, rids in (("action_rg2d_seq", ids["quick"] + ids["smoke"]), ("phase_action_rg", ids["kw"]),
+                           ("phase_action_rg_all", ids["other_kw"])):
+            export.export_runs(store, rids, str(out))
+            (out / "entries").mkdir(exist_ok=True)
+            (out / "entries" / f"{name}.json").write_text(json.dumps({"run_ids": rids}))
+    return out
+
+
+ROWS = [{"env": "hopper", "task": "nonlinear", "representation": "action_rg2d_seq", "mixture": "train-mixed",
+         "mean": 103.7, "sd": 77.6},
+        {"env": "hopper", "task": "nonlinear", "representation": "phase_action_rg", "mixture": "train-mixed",
+         "representation_kwargs": {"keep": 12}, "label": "phase_action_rg, 12 pairs kept", "mean": 46.2,
+         "sd": 6.4, "ci": [30.3, 62.1]},
+        {"env": "hopper", "task": "switch-delay", "representation": "history", "mixture": "train-safe-mix",
+         "mean": -82.3, "sd": 39.1}]
+
+
+def test_ours_is_mean_and_sd_over_runs_of_the_per_run_task_mean(board):
+    seq, kw, missing = reproduce(str(board), rows=ROWS, version="v2")
+    want = summarize([20.0, 40.0, 60.0])      # per-run means of (10, 30) x (s + 1); smoke runs left out
+    assert seq["budget"] == "quick" and seq["n"] == 3
+    assert seq["ours"]["mean"] == pytest.approx(want.mean) and seq["ours"]["sd"] == pytest.approx(want.sd)
+    assert seq["ours"]["ci95_low"] == pytest.approx(want.ci95_low) and seq["sign_agrees"] is True
+    # representation kwargs select the runs: keep=12 only
+    assert kw["n"] == 2 and kw["ours"]["mean"] == pytest.approx(7.0)
+    assert missing["ours"] is None and missing["n"] == 0
+    md = render_reproduction([seq, kw, missing], "v2")
+    assert "| hopper nonlinear | action_rg2d_seq (train-mixed) | +103.7 ± 77.6 | +40.0 ± 20.0 |" in md
+    assert "phase_action_rg, 12 pairs kept" in md and "CI [+30.3, +62.1]" in md
+    assert "| hopper switch-delay | history (train-safe-mix) | -82.3 ± 39.1 | not measured yet |" in md
+    assert "2 of 3 rows measured." in md
+
+
+def test_a_budget_can_be_asked_for_and_smoke_never_counts(board):
+    (seq,) = reproduce(str(board), rows=ROWS[:1], version="v2", budget="smoke")
+    assert seq["ours"] is None
+    (seq,) = reproduce(str(board), rows=ROWS[:1], version="v2", budget="standard")
+    assert seq["ours"] is None
+
+
+def test_the_shipped_paper_rows_are_the_issues_thirteen():
+    rows = paper_rows()
+    assert len(rows) == 13
+    assert sum(r["mixture"] == "train-safe-mix" for r in rows) == 3
+    wr = next(r for r in rows if r["env"] == "walker2d" and r["task"] == "ramp-mismatch"
+              and r["representation"] == "action_rg2d_full")
+    assert wr["mean"] == 1142.2 and wr["ci"] == [1081.3, 1203.1]
+    assert np.isclose(sum(r["mean"] for r in rows), 111.3 + 103.7 + 91.1 + 46.2 + 414.6 + 335.9 + 388.9
+                      + 1142.2 + 564.9 + 305.2 - 82.3 - 79.9 - 344.4)
+
+
+def test_bad_rows_are_named(tmp_path):
+    p = tmp_path / "rows.toml"
+    p.write_text('[[row]]\nenv = "hopper"\ntask = "nonlinear"\nrepresentation = "raw"\nmixture = "x"\n'
+                 'mean = 1.0\nsd = 1.0\nseeds = 3\n')
+    with pytest.raises(ValueError, match="row 0: unknown key\\(s\\) \\['seeds'\\]"):
+        paper_rows(str(p))
