@@ -132,6 +132,17 @@ def _cmd_curves(args):
                                    hyperparameters=json.loads(args.hyperparameters or "{}"))
         summary = curves.run_curves(specs, out, workers=args.workers)
         print(summary)
+    if args.verify:
+        from residual_bench.protocol.verify import VerificationError
+
+        try:
+            rep = curves.verify_curves(out, sample=args.verify)
+        except VerificationError as exc:
+            print(f"NOT VERIFIED: {exc}")
+            return 1
+        print(f"verified {rep['runs']} curve runs: {rep['episodes']} paired episodes at {rep['checkpoints']} "
+              f"checkpoints re-run from the shipped policies, max |re-run - stored| = "
+              f"{rep['max_abs_deviation']:.2g}")
     rows = curves.collect(out)
     print(f"{'env':<9} {'mixture':<15} {'representation':<28} {'steps':>7} {'runs':>4} {'n':>4} "
           f"{'mean diff':>10} {'95% CI':>20}")
@@ -243,6 +254,8 @@ def build_parser():
                          '\'{"sac": {"critic_layer_norm": true}}\' or \'{"encoder": {"rg2d": "band"}}\'')
     cv.add_argument("--out", default=None, help="default leaderboard/curves/<version>")
     cv.add_argument("--collect-only", action="store_true", help="only gather the runs already there")
+    cv.add_argument("--verify", type=int, default=0, metavar="N",
+                    help="re-run N paired episodes per checkpoint of every run from its shipped policy")
     cv.set_defaults(func=_cmd_curves)
     vf = sub.add_parser("verify", help="re-run board entries' paired episodes from their shipped policies")
     vf.add_argument("entries", nargs="*", help="entry names (default: every entry)")

@@ -19,6 +19,7 @@ def _tiny(spec, min_replay=200):
                                    sac={"min_replay_size": min_replay, "batch_size": 16,
                                         "hidden_sizes": [16, 16]})
     spec["identity"] = core.run_identity(spec)
+    spec["run_key"] = curves.run_key(spec)
     return spec
 
 
@@ -119,6 +120,28 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
     assert "quick: **not reached**" in (tmp_path / "curves" / "BUDGETS.md").read_text()
     with open(tmp_path / "curves" / "curves.csv") as f:
         assert len(list(csv.DictReader(f))) == 10
+
+    # verifiable from the shipped checkpoint policies: the sampled episodes re-run to the stored returns
+    rep = curves.verify_curves(out, sample=2, log=logs.append)
+    assert rep["runs"] == 1 and rep["checkpoints"] == 2 and rep["episodes"] == 4
+    assert rep["max_abs_deviation"] <= curves.CSV_ROUNDING
+    import shutil
+
+    from residual_bench.protocol.verify import VerificationError
+
+    pol = tmp_path / "curves" / "policies" / key
+    saved = (pol / "600.msgpack").read_bytes()
+    shutil.copy(pol / "300.msgpack", pol / "600.msgpack")        # a swapped checkpoint
+    with pytest.raises(VerificationError, match=f"curve run {key} @ 600: sha256 mismatch"):
+        curves.verify_curves(out, log=logs.append)
+    (pol / "600.msgpack").write_bytes(saved)
+    csv_path = tmp_path / "curves" / "runs" / f"{key}.csv"
+    text = csv_path.read_text()
+    rows2 = list(csv.DictReader(text.splitlines()))
+    rows2 = [dict(r, return_residual=f"{float(r['return_residual']) + 50:.4f}") for r in rows2]
+    curves._write_csv(str(csv_path), curves.EPISODE_COLUMNS, rows2)   # every stored return edited
+    with pytest.raises(VerificationError, match="re-run residual return .* != stored"):
+        curves.verify_curves(out, log=logs.append)
 
 
 def test_collect_refuses_a_folder_without_runs(tmp_path):

@@ -83,34 +83,6 @@ def ensure_expert_returns(store, tasks_by_env, eval_seeds, version=None, log=pri
     return out
 
 
-def _adapt_manifest(manifest, budget, envs=None, mixtures=None, seeds=None, version=None):
-    """The manifest restricted to a budget's seeds and the requested envs/mixtures
-    (and moved to benchmark ``version`` when given)."""
-    changes = {}
-    if version is not None:
-        changes["benchmark_version"] = benchmark.normalize_version(version)
-    P = benchmark.protocol(changes.get("benchmark_version", manifest.benchmark_version))
-    b = P.budget(budget)
-    seeds = tuple(seeds) if seeds is not None else b.train_seeds
-    missing = [s for s in seeds if s not in manifest.train_seeds]
-    if missing:
-        raise ValueError(f"{manifest.name}: seeds {missing} are not declared in its manifest "
-                         f"(declared: {list(manifest.train_seeds)})")
-    changes.update(budget=b.name, train_seeds=seeds)
-    if envs is not None:
-        bad = [e for e in envs if e not in P.envs]
-        if bad:
-            raise ValueError(f"unknown env(s) {bad} for benchmark {P.version}; allowed: {list(P.envs)}")
-        changes["envs"] = tuple(envs)
-    if mixtures is not None and manifest.kind == "representation":
-        bad = [m for m in mixtures if m not in P.mixtures]
-        if bad:
-            raise ValueError(f"unknown mixture(s) {bad} for benchmark {P.version}; "
-                             f"allowed: {list(P.mixtures)}")
-        changes["mixtures"] = tuple(mixtures)
-    return dataclasses.replace(manifest, **changes)
-
-
 def _select_tasks(env_tasks, tasks, version):
     """``env_tasks`` (per env) restricted to ``tasks`` (ids, versioned or not),
     or all of them when ``tasks`` is None; an unknown requested task raises."""
@@ -188,7 +160,7 @@ def run_baselines(budget="smoke", envs=("hopper",), representations=BASELINE_DEF
         folder = root / rep
         if not folder.is_dir():
             raise ValueError(f"unknown baseline {rep!r}; available: {sorted(p.name for p in root.iterdir())}")
-        manifests.append(_adapt_manifest(submission.load_manifest(folder), budget, envs, mixtures,
+        manifests.append(submission.adapt_manifest(submission.load_manifest(folder), budget, envs, mixtures,
                                          version=version))
     summary, plan = _run_manifests(manifests, budget, store, address, num_cpus, tasks, log,
                                    train_steps)

@@ -41,7 +41,7 @@ from residual_bench.agents import checkpoint
 from residual_bench.protocol import core
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
-           "default_out"]
+           "default_out", "verify_curves", "budget_rule", "run_key"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -79,8 +79,6 @@ def curve_specs(envs, representations, seeds, checkpoints, *, mixture="train-mix
     ``{"encoder": {"rg2d": "band"}}``) are merged over each baseline's own;
     they are part of the runs' identity, hence of their keys."""
     from residual_bench.protocol import submission
-    from residual_bench.protocol.api import _adapt_manifest
-    from residual_bench.protocol.store import run_id_for
     from residual_bench.registry import suite
 
     version = benchmark.normalize_version(version)
@@ -105,19 +103,26 @@ def curve_specs(envs, representations, seeds, checkpoints, *, mixture="train-mix
                 if not folder.is_dir():
                     raise ValueError(f"unknown baseline {rep!r}; available: "
                                      f"{sorted(p.name for p in root.iterdir())}")
-                man = _adapt_manifest(submission.load_manifest(folder), CURVE_BUDGET, [env], [mixture],
+                man = submission.adapt_manifest(submission.load_manifest(folder), CURVE_BUDGET, [env], [mixture],
                                       seeds=[seed], version=version)
                 if hyperparameters:
                     man = dataclasses.replace(man, hyperparameters=_merge(man.hyperparameters,
                                                                           hyperparameters))
                 (spec,) = submission.run_specs(man, tasks, eval_seeds, entry=man.name, folder=man.folder,
                                                train_steps=cps[-1])
-                rid = run_id_for(spec["entry"], env, mixture, spec["representation"], seed, spec["budget"],
-                                 version, spec["identity"])
                 spec["checkpoints"] = cps
-                spec["run_key"] = hashlib.sha256(f"{rid}|{cps}".encode()).hexdigest()[:16]
+                spec["run_key"] = run_key(spec)
                 specs.append(spec)
     return specs
+
+
+def run_key(spec):
+    """A curve run's key: its run id (readable fields + identity) and its checkpoints, hashed."""
+    from residual_bench.protocol.store import run_id_for
+
+    rid = run_id_for(spec["entry"], spec["env"], spec["mixture"], spec["representation"], spec["seed"],
+                     spec["budget"], spec["benchmark_version"], spec["identity"])
+    return hashlib.sha256(f"{rid}|{list(spec['checkpoints'])}".encode()).hexdigest()[:16]
 
 
 def _write_json(path, obj):
@@ -269,6 +274,77 @@ def run_curves(specs, out, log=print, workers=1):
                 summary["failed"].append((label(spec), f"{type(e).__name__}: {e}"))
                 log(f"[curves] {label(spec)} failed: {type(e).__name__}: {e}")
     return summary
+
+
+#: the run CSVs keep returns to 4 decimals: a re-run matches within half of that
+CSV_ROUNDING = 0.5e-4
+
+
+def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
+    """Re-run a seeded sample of each curve run's paired episodes, at every
+    checkpoint it finished, with the policy shipped for that checkpoint.
+
+    Checks per run: its key is the hash of its spec's identity and checkpoints
+    (an edited identity fails), the installed task tables and expert are the
+    run's, each checkpoint policy matches its sha256, and the re-run residual
+    and expert returns equal the stored ones (within ``tolerance`` plus the
+    CSV's rounding). Raises ``verify.VerificationError`` naming the run,
+    checkpoint, task and seed; returns ``{"runs", "checkpoints", "episodes",
+    "max_abs_deviation"}``."""
+    from residual_bench.protocol import verify as V
+
+    if isinstance(sample, bool) or not isinstance(sample, int) or sample < 1:
+        raise ValueError(f"sample must be a positive int (episodes per checkpoint), got {sample!r}")
+    runs_dir = os.path.join(out, "runs")
+    if not os.path.isdir(runs_dir):
+        raise ValueError(f"no curve runs under {out!r} (expected {runs_dir}/)")
+    rng = np.random.default_rng(seed)
+    n_runs = n_cps = n_eps = 0
+    worst = 0.0
+    for name in sorted(n for n in os.listdir(runs_dir) if n.endswith(".json")):
+        key = name[:-5]
+        status = json.load(open(os.path.join(runs_dir, name)))
+        spec = status["spec"]
+        if run_key(spec) != key:
+            raise V.VerificationError(f"curve run {key}: its spec does not hash to its key (edited identity?)")
+        row = {"run_id": key, "identity": spec["identity"], "seed": spec["seed"], "env": spec["env"],
+               "entry": spec["entry"], "representation": spec["representation"],
+               "benchmark_version": spec["benchmark_version"]}
+        V.check_installed(row)
+        rspec = V.spec_of(row, V.submission_folder(row))
+        factory = core.entry_point(rspec)
+        rows = _read_csv(os.path.join(runs_dir, f"{key}.csv"))
+        for cp in status["checkpoints_done"]:
+            path = os.path.join(out, "policies", key, f"{cp}.msgpack")
+            try:
+                checkpoint.verify(path, status["policy_sha256"][str(cp)])
+            except (OSError, checkpoint.ChecksumError) as exc:
+                raise V.VerificationError(f"curve run {key} @ {cp}: {exc}") from None
+            with open(path, "rb") as f:
+                policy = f.read()
+            eps = [r for r in rows if int(r["checkpoint"]) == int(cp)]
+            pick = sorted(rng.choice(len(eps), min(sample, len(eps)), replace=False))
+            actor = None
+            for i in pick:
+                ep = eps[int(i)]
+                task, s = ep["task"], int(ep["eval_seed"])
+                if actor is None:
+                    actor = V.residual_actor(row, policy, rspec, factory, task, s)
+                env = core.make_rep_env(core.residual_env(task, s, alpha=spec["identity"]["alpha"]), rspec, factory)
+                for what, got, want in (("residual", core.run_episode(env, actor), ep["return_residual"]),
+                                        ("expert", core.expert_return(task, s), ep["return_expert"])):
+                    dev = abs(float(got) - float(want))
+                    worst = max(worst, dev)
+                    if dev > tolerance + CSV_ROUNDING:
+                        raise V.VerificationError(
+                            f"curve run {key} ({spec['representation']} seed {spec['seed']}) @ {cp}: {task} "
+                            f"seed {s}: re-run {what} return {float(got):.4f} != stored {want} (|diff| {dev:.3g})")
+                n_eps += 1
+            n_cps += 1
+        n_runs += 1
+        log(f"[verify] curve run {spec['env']}/{spec['representation']}/seed{spec['seed']}: "
+            f"{len(status['checkpoints_done'])} checkpoint(s) reproduced")
+    return {"runs": n_runs, "checkpoints": n_cps, "episodes": n_eps, "max_abs_deviation": worst}
 
 
 def _summaries(rows, statuses):

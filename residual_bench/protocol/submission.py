@@ -93,6 +93,7 @@ __all__ = [
     "load_manifest",
     "validate_manifest",
     "load_entry_point",
+    "adapt_manifest",
     "resolve_entry_point",
     "check_privileged",
     "run_specs",
@@ -660,3 +661,31 @@ def check_complete(manifest: Manifest, store, entry: str | None, eval_tasks,
             f"every eval task and eval seed ({len(problems)} problem(s)):\n  "
             f"{shown}{more}")
     return ids
+
+
+def adapt_manifest(manifest, budget, envs=None, mixtures=None, seeds=None, version=None):
+    """The manifest restricted to a budget's seeds and the requested envs/mixtures
+    (and moved to benchmark ``version`` when given)."""
+    changes = {}
+    if version is not None:
+        changes["benchmark_version"] = benchmark.normalize_version(version)
+    P = benchmark.protocol(changes.get("benchmark_version", manifest.benchmark_version))
+    b = P.budget(budget)
+    seeds = tuple(seeds) if seeds is not None else b.train_seeds
+    missing = [s for s in seeds if s not in manifest.train_seeds]
+    if missing:
+        raise ValueError(f"{manifest.name}: seeds {missing} are not declared in its manifest "
+                         f"(declared: {list(manifest.train_seeds)})")
+    changes.update(budget=b.name, train_seeds=seeds)
+    if envs is not None:
+        bad = [e for e in envs if e not in P.envs]
+        if bad:
+            raise ValueError(f"unknown env(s) {bad} for benchmark {P.version}; allowed: {list(P.envs)}")
+        changes["envs"] = tuple(envs)
+    if mixtures is not None and manifest.kind == "representation":
+        bad = [m for m in mixtures if m not in P.mixtures]
+        if bad:
+            raise ValueError(f"unknown mixture(s) {bad} for benchmark {P.version}; "
+                             f"allowed: {list(P.mixtures)}")
+        changes["mixtures"] = tuple(mixtures)
+    return dataclasses.replace(manifest, **changes)

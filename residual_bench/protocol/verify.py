@@ -35,14 +35,15 @@ from residual_bench._resources import data_dir
 from residual_bench.protocol import core, export
 from residual_bench.protocol.board.entry import read_entry, verify_entry
 
-__all__ = ["VerificationError", "verify_entry_file", "verify_board", "residual_actor"]
+__all__ = ["VerificationError", "verify_entry_file", "verify_board", "residual_actor", "check_installed",
+           "submission_folder", "spec_of"]
 
 
 class VerificationError(ValueError):
     """A board entry, one of its runs, episodes or policies does not verify."""
 
 
-def _submission_folder(row, submission_dir):
+def submission_folder(row, submission_dir=None):
     """The submission folder a run was trained with, checked by its sha256."""
     ident = row["identity"]
     want = ident.get("submission_sha256")
@@ -60,7 +61,8 @@ def _submission_folder(row, submission_dir):
         f"(--submission) as it was when the run was trained")
 
 
-def _spec(row, folder):
+def spec_of(row, folder):
+    """The run-spec fields a representation env and its actor are rebuilt from."""
     ident = row["identity"]
     return {"entry_point": ident["entry_point"], "submission_dir": folder,
             "hyperparameters": ident.get("hyperparameters") or {},
@@ -96,7 +98,8 @@ def residual_actor(row, policy, spec, factory, task, seed):
     return SACActor(agent.networks, params=params, deterministic=True)
 
 
-def _check_installed(row, log):
+def check_installed(row):
+    """The installed task tables and expert are the ones the run was made under."""
     from residual_bench.registry import tables_fingerprint
 
     ident, rid = row["identity"], row["run_id"]
@@ -152,9 +155,9 @@ def verify_entry_file(entry_path, board_dir=None, *, sample=3, all_episodes=Fals
             continue
         if policies[rid] is None:
             raise VerificationError(f"entry {name!r}: run {rid} shipped no policy; it cannot be verified")
-        _check_installed(row, log)
-        folder = _submission_folder(row, submission_dir)
-        spec = _spec(row, folder)
+        check_installed(row)
+        folder = submission_folder(row, submission_dir)
+        spec = spec_of(row, folder)
         factory = core.entry_point(spec)
         pick = range(len(eps)) if all_episodes else sorted(rng.choice(len(eps), min(sample, len(eps)),
                                                                       replace=False))
