@@ -51,7 +51,7 @@ def _cmd_baselines(args):
 
     summary = api.run_baselines(budget=args.budget or "smoke", envs=args.envs.split(","),
                                 representations=args.representations.split(","),
-                                mixtures=args.mixtures.split(","), address=args.address,
+                                mixtures=_split(args.mixtures), address=args.address,
                                 store=args.store, out=args.out, num_cpus=args.num_cpus)
     print(summary)
     return 0 if summary.ok else 1
@@ -211,7 +211,7 @@ def build_parser():
     _common(b)
     b.add_argument("--envs", default="hopper", help="comma-separated envs (default: hopper)")
     b.add_argument("--representations", default=",".join(BASELINE_DEFAULT))
-    b.add_argument("--mixtures", default="train-mixed")
+    b.add_argument("--mixtures", default=None, help="training mixtures (default: each baseline's own)")
     b.add_argument("--out", default=None, help="leaderboard folder (default ./leaderboard)")
     b.set_defaults(func=_cmd_baselines)
     for name, fn, helptext in (("evaluate", _cmd_evaluate, "train/evaluate a submission folder"),

@@ -88,3 +88,29 @@ def test_bad_rows_are_named(tmp_path):
                  'mean = 1.0\nsd = 1.0\nseeds = 3\n')
     with pytest.raises(ValueError, match="row 0: unknown key\\(s\\) \\['seeds'\\]"):
         paper_rows(str(p))
+
+
+def test_the_safe_mix_baselines_train_on_safe_mix_and_count_for_their_representation(tmp_path):
+    from residual_bench._resources import data_dir
+    from residual_bench.protocol.submission import adapt_manifest, load_manifest, run_specs
+
+    for rep in ("history", "action_rg"):
+        man = load_manifest(data_dir("agents") / "baselines" / f"{rep}_safe_mix")
+        twin = load_manifest(data_dir("agents") / "baselines" / rep)
+        assert man.entry_point == twin.entry_point and man.mixtures == ("train-safe-mix",)
+        man = adapt_manifest(man, "smoke", ["hopper"], None, version="v2")   # mixtures=None keeps its own
+        specs = run_specs(man, ["hopper/switch-delay"], [10000])
+        assert {s["mixture"] for s in specs} == {"train-safe-mix"}
+    out = tmp_path / "lb"
+    with ResultsStore(str(tmp_path / "s.sqlite")) as store:
+        rids = [store.record_run({"entry": "history_safe_mix", "env": "hopper", "mixture": "train-safe-mix",
+                                  "representation": "history_safe_mix", "seed": s, "budget": "quick",
+                                  "benchmark_version": "v2", "code_version": None,
+                                  "identity": {"entry_point": "residual_bench.baselines:history"}},
+                                 [{"task": "hopper/switch-delay-v2", "eval_seed": 10000,
+                                   "return_residual": 10.0 * s, "return_expert": 0.0}]) for s in range(2)]
+        export.export_runs(store, rids, str(out))
+    (out / "entries").mkdir()
+    (out / "entries" / "history_safe_mix.json").write_text(json.dumps({"run_ids": rids}))
+    (row,) = reproduce(str(out), rows=[ROWS[2]], version="v2")
+    assert row["n"] == 2 and row["ours"]["mean"] == pytest.approx(5.0)

@@ -146,13 +146,13 @@ def run_baselines(budget="smoke", envs=("hopper",), representations=BASELINE_DEF
     ``mixtures`` defaults to the version's default mixtures; ``version`` is the
     benchmark version (default: the latest; the baselines follow it);
     ``train_steps`` overrides the budget's training steps (part of the runs'
-    identity, so such runs never mix with the budget's).
+    identity, so such runs never mix with the budget's). ``mixtures=None``
+    keeps each baseline's own (``train-mixed``; the ``*_safe_mix`` baselines
+    ``train-safe-mix``).
     """
     from residual_bench.protocol import leaderboard, submission
 
     version = benchmark.normalize_version(version)
-    if mixtures is None:
-        mixtures = benchmark.protocol(version).default_mixtures
     store = _open_store(store, version)
     root = data_dir("agents") / "baselines"
     manifests = []

@@ -43,6 +43,13 @@ def paper_rows(path=None):
     return rows
 
 
+def _represents(row, name):
+    """Whether a run is of built-in representation ``name``: by name, or by the
+    entry point (the ``*_safe_mix`` baselines run the same representation)."""
+    ep = (row.get("identity") or {}).get("entry_point") or ""
+    return row["representation"] == name or ep == f"residual_bench.baselines:{name}"
+
+
 def _board_runs(board_dir):
     """Every run (row, episodes) of the entries under ``board_dir/entries``."""
     entries_dir = os.path.join(board_dir, "entries")
@@ -79,7 +86,7 @@ def reproduce(board_dir=None, *, budget=None, version=None, rows=None):
         task = canonical_task(f"{r['env']}/{r['task']}", version)
         kwargs = r.get("representation_kwargs") or {}
         match = [(row, eps) for row, eps in runs.values()
-                 if row["env"] == r["env"] and row["representation"] == r["representation"]
+                 if row["env"] == r["env"] and _represents(row, r["representation"])
                  and row["mixture"] == r["mixture"] and row["benchmark_version"] == version
                  and (row["identity"].get("representation_kwargs") or {}) == kwargs
                  and row["budget"] != "smoke" and (budget is None or row["budget"] == budget)]
