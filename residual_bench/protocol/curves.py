@@ -490,6 +490,22 @@ def budget_rule(rows, *, reference="raw", privileged=("oracle",), min_runs=3):
     return out
 
 
+def _costs_md(summary):
+    """Measured training cost per run, per representation and checkpoint (wall-clock seconds of
+    the training alone, evaluation excluded; as measured, on whatever else the machine ran)."""
+    lines = ["## Measured cost per run", "",
+             "Training wall-clock per run (mean over runs, evaluation excluded), as measured on the "
+             "machine that made the runs -- shared with other jobs, so an upper bound for an idle one.", "",
+             "| env | representation | checkpoint | runs | train s | s per 1k steps |", "| --- | --- | ---: | ---: | ---: | ---: |"]
+    for r in summary:
+        wall = float(r["mean_train_wall_s"]) if r["mean_train_wall_s"] != "nan" else float("nan")
+        steps = float(r["mean_steps"]) if r["mean_steps"] != "nan" else float("nan")
+        per_k = wall / steps * 1000 if np.isfinite(wall) and np.isfinite(steps) and steps else float("nan")
+        lines.append(f"| {r['env']} | {r['representation']} | {r['checkpoint']} | {r['runs']} | {wall:.0f} | "
+                     f"{per_k:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
 def _budgets_md(rules):
     lines = ["# Budgets from the learning curves", "",
              "Made by `residual-bench curves` (`protocol.curves.budget_rule`): `quick` is the smallest "
@@ -524,5 +540,6 @@ def collect(out):
     _write_csv(os.path.join(out, "summary.csv"), SUMMARY_COLUMNS, summary)
     for env in sorted({r["env"] for r in summary}):
         _plot(summary, env, os.path.join(out, f"curve_{env}.png"))
-    checkpoint.atomic_write(os.path.join(out, "BUDGETS.md"), _budgets_md(budget_rule(rows)))
+    checkpoint.atomic_write(os.path.join(out, "BUDGETS.md"),
+                            _budgets_md(budget_rule(rows)) + "\n" + _costs_md(summary))
     return summary
