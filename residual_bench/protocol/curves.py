@@ -400,6 +400,10 @@ def _plot(summary, env, path):
         ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.15)
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xscale("log")
+    ticks = sorted({r["checkpoint"] for r in rows})
+    ax.set_xticks(ticks)
+    ax.set_xticklabels([f"{t // 1000}k" if t >= 1000 else str(t) for t in ticks])
+    ax.minorticks_off()
     ax.set_xlabel("residual training steps")
     ax.set_ylabel("paired diff R(expert+residual) - R(expert)")
     version = rows[0]["benchmark_version"] if rows else ""
