@@ -183,3 +183,20 @@ def test_budget_rule_finds_quick_where_oracle_and_best_beat_raw_and_standard_whe
     few = [dict(x, run_key=x["representation"]) for x in rows]
     (r2,) = curves.budget_rule(few)
     assert r2["quick"] is None and r2["standard"] is None and "1 seed(s)" in r2["why"][50000]
+
+
+def test_a_run_claimed_by_a_live_process_is_left_to_it(tmp_path):
+    import os
+
+    (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [300], eval_episodes=1)
+    out = str(tmp_path / "c")
+    os.makedirs(os.path.join(out, "runs"))
+    lock = os.path.join(out, "runs", f"{spec['run_key']}.lock")
+    with open(lock, "w") as f:
+        f.write(str(os.getppid()))           # a live process that is not this one
+    logs = []
+    assert curves.run_curves([spec], out, log=logs.append) == {"done": 0, "skipped": 1, "failed": []}
+    assert any("being run by another process" in m for m in logs)
+    with open(lock, "w") as f:
+        f.write("999999999")                 # a process that is gone: its claim is stale
+    assert curves._claim(out, spec["run_key"]) == lock and open(lock).read() == str(os.getpid())

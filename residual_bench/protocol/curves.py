@@ -227,11 +227,46 @@ def run_curve(spec, out, log=print):
     return status
 
 
+def _claim(out, key):
+    """Claim a run for this process: ``runs/<key>.lock`` holding our pid, made
+    exclusively; a lock whose process is gone is taken over. Returns the lock's
+    path, or None when a live process holds it."""
+    path = os.path.join(out, "runs", f"{key}.lock")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                pid = int(open(path).read().strip() or 0)
+                os.kill(pid, 0)
+                return None                       # held by a live process
+            except (ValueError, ProcessLookupError, PermissionError, FileNotFoundError):
+                try:
+                    os.unlink(path)               # stale: its process is gone
+                except FileNotFoundError:
+                    pass
+                continue
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        return path
+    return None
+
+
 def _run_one(args):
     spec, out = args
     from residual_bench import _quiet  # noqa: F401  (headless defaults in a fresh process)
 
-    return run_curve(spec, out)["complete"]
+    st = _status(out, spec["run_key"])
+    if st is not None and st.get("complete"):
+        return True
+    lock = _claim(out, spec["run_key"])
+    if lock is None:
+        return False
+    try:
+        return run_curve(spec, out)["complete"]
+    finally:
+        os.unlink(lock)
 
 
 def run_curves(specs, out, log=print, workers=1):
@@ -251,12 +286,23 @@ def run_curves(specs, out, log=print, workers=1):
     label = lambda s: f"{s['env']}/{s['mixture']}/{s['representation']}/seed{s['seed']}"  # noqa: E731
     if workers == 1:
         for spec in todo:
+            st = _status(out, spec["run_key"])   # another process may have finished it meanwhile
+            if st is not None and st.get("complete"):
+                summary["skipped"] += 1
+                continue
+            lock = _claim(out, spec["run_key"])
+            if lock is None:
+                log(f"[curves] {label(spec)} is being run by another process; skipped")
+                summary["skipped"] += 1
+                continue
             try:
                 run_curve(spec, out, log)
                 summary["done"] += 1
             except Exception as e:  # noqa: BLE001 -- one failed run must not end the sweep
                 summary["failed"].append((label(spec), f"{type(e).__name__}: {e}"))
                 log(f"[curves] {label(spec)} failed: {type(e).__name__}: {e}")
+            finally:
+                os.unlink(lock)
         return summary
     import concurrent.futures
     import multiprocessing
