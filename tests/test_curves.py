@@ -200,3 +200,16 @@ def test_a_run_claimed_by_a_live_process_is_left_to_it(tmp_path):
     with open(lock, "w") as f:
         f.write("999999999")                 # a process that is gone: its claim is stale
     assert curves._claim(out, spec["run_key"]) == lock and open(lock).read() == str(os.getpid())
+
+
+def test_collect_never_pools_two_recipes_of_one_representation(tmp_path):
+    import os
+
+    out = tmp_path / "c"
+    (out / "runs").mkdir(parents=True)
+    for key, hp in (("a", {}), ("b", {"sac": {"critic_layer_norm": True}})):
+        spec = {"env": "hopper", "mixture": "train-mixed", "representation": "oracle", "hyperparameters": hp}
+        (out / "runs" / f"{key}.json").write_text(json.dumps({"spec": spec, "steps": {}, "train_wall_s": {}}))
+        curves._write_csv(os.path.join(out, "runs", f"{key}.csv"), curves.EPISODE_COLUMNS, [])
+    with pytest.raises(ValueError, match="different hyperparameters would be pooled.*own --out folder"):
+        curves.collect(str(out))

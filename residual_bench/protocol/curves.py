@@ -583,6 +583,17 @@ def collect(out):
             rows += _read_csv(os.path.join(runs_dir, name))
         elif name.endswith(".json"):
             statuses[name[:-5]] = json.load(open(os.path.join(runs_dir, name)))
+    # one folder, one recipe: runs of one representation under other hyperparameters are never pooled
+    hps = {}
+    for key, st in statuses.items():
+        sp = st["spec"]
+        hps.setdefault((sp["env"], sp["mixture"], sp["representation"]), {}).setdefault(
+            json.dumps(sp.get("hyperparameters") or {}, sort_keys=True), []).append(key)
+    mixed = {k: v for k, v in hps.items() if len(v) > 1}
+    if mixed:
+        raise ValueError(f"{out}: runs of one representation under different hyperparameters would be pooled: "
+                         f"{ {'/'.join(k): sorted(v) for k, v in mixed.items()} }; keep each recipe in its own "
+                         f"--out folder")
     rows.sort(key=lambda r: (r["env"], r["mixture"], r["representation"], int(r["seed"]),
                              int(r["checkpoint"]), r["task"], int(r["eval_seed"])))
     _write_csv(os.path.join(out, "curves.csv"), EPISODE_COLUMNS, rows)
