@@ -253,20 +253,27 @@ def _claim(out, key):
     return None
 
 
+def _run_claimed(spec, out, log=print):
+    """Run ``spec`` unless it is complete by now ("complete") or another live
+    process holds its claim ("claimed"); "done" once run here."""
+    st = _status(out, spec["run_key"])    # another process may have finished it meanwhile
+    if st is not None and st.get("complete"):
+        return "complete"
+    lock = _claim(out, spec["run_key"])
+    if lock is None:
+        return "claimed"
+    try:
+        run_curve(spec, out, log)
+        return "done"
+    finally:
+        os.unlink(lock)
+
+
 def _run_one(args):
     spec, out = args
     from residual_bench import _quiet  # noqa: F401  (headless defaults in a fresh process)
 
-    st = _status(out, spec["run_key"])
-    if st is not None and st.get("complete"):
-        return True
-    lock = _claim(out, spec["run_key"])
-    if lock is None:
-        return False
-    try:
-        return run_curve(spec, out)["complete"]
-    finally:
-        os.unlink(lock)
+    return _run_claimed(spec, out)
 
 
 def run_curves(specs, out, log=print, workers=1):
@@ -286,23 +293,15 @@ def run_curves(specs, out, log=print, workers=1):
     label = lambda s: f"{s['env']}/{s['mixture']}/{s['representation']}/seed{s['seed']}"  # noqa: E731
     if workers == 1:
         for spec in todo:
-            st = _status(out, spec["run_key"])   # another process may have finished it meanwhile
-            if st is not None and st.get("complete"):
-                summary["skipped"] += 1
-                continue
-            lock = _claim(out, spec["run_key"])
-            if lock is None:
-                log(f"[curves] {label(spec)} is being run by another process; skipped")
-                summary["skipped"] += 1
-                continue
             try:
-                run_curve(spec, out, log)
-                summary["done"] += 1
+                outcome = _run_claimed(spec, out, log)
             except Exception as e:  # noqa: BLE001 -- one failed run must not end the sweep
                 summary["failed"].append((label(spec), f"{type(e).__name__}: {e}"))
                 log(f"[curves] {label(spec)} failed: {type(e).__name__}: {e}")
-            finally:
-                os.unlink(lock)
+                continue
+            if outcome == "claimed":
+                log(f"[curves] {label(spec)} is being run by another process; skipped")
+            summary["done" if outcome == "done" else "skipped"] += 1
         return summary
     import concurrent.futures
     import multiprocessing
@@ -376,15 +375,9 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
                 task, s = ep["task"], int(ep["eval_seed"])
                 if actor is None:
                     actor = V.residual_actor(row, policy, rspec, factory, task, s)
-                env = core.make_rep_env(core.residual_env(task, s, alpha=spec["identity"]["alpha"]), rspec, factory)
-                for what, got, want in (("residual", core.run_episode(env, actor), ep["return_residual"]),
-                                        ("expert", core.expert_return(task, s), ep["return_expert"])):
-                    dev = abs(float(got) - float(want))
-                    worst = max(worst, dev)
-                    if dev > tolerance + CSV_ROUNDING:
-                        raise V.VerificationError(
-                            f"curve run {key} ({spec['representation']} seed {spec['seed']}) @ {cp}: {task} "
-                            f"seed {s}: re-run {what} return {float(got):.4f} != stored {want} (|diff| {dev:.3g})")
+                where = f"curve run {key} ({spec['representation']} seed {spec['seed']}) @ {cp}:"
+                worst = max(worst, V.rerun_paired(where, row, rspec, factory, actor, ep,
+                                                  tolerance + CSV_ROUNDING))
                 n_eps += 1
             n_cps += 1
         n_runs += 1

@@ -36,7 +36,7 @@ from residual_bench.protocol import core, export
 from residual_bench.protocol.board.entry import read_entry, verify_entry
 
 __all__ = ["VerificationError", "verify_entry_file", "verify_board", "residual_actor", "check_installed",
-           "submission_folder", "spec_of"]
+           "submission_folder", "spec_of", "rerun_paired"]
 
 
 class VerificationError(ValueError):
@@ -96,6 +96,25 @@ def residual_actor(row, policy, spec, factory, task, seed):
         raise VerificationError(f"run {row['run_id']}: the shipped policy does not fit the run's "
                                 f"network ({exc})") from None
     return SACActor(agent.networks, params=params, deterministic=True)
+
+
+def rerun_paired(where, row, spec, factory, actor, episode, tolerance):
+    """Re-run one stored paired episode (``task``, ``eval_seed``, ``return_residual``,
+    ``return_expert``): the residual ``actor`` and the expert alone on the same task
+    and seed. Raises :class:`VerificationError` (``where``, task, seed) when either
+    return is further than ``tolerance`` from the stored one; returns the larger
+    deviation."""
+    task, s = episode["task"], int(episode["eval_seed"])
+    env = core.make_rep_env(core.residual_env(task, s, alpha=row["identity"]["alpha"]), spec, factory)
+    worst = 0.0
+    for what, got, want in (("residual", core.run_episode(env, actor), episode["return_residual"]),
+                            ("expert", core.expert_return(task, s), episode["return_expert"])):
+        dev = abs(float(got) - float(want))
+        worst = max(worst, dev)
+        if dev > tolerance:
+            raise VerificationError(f"{where} {task} seed {s}: re-run {what} return {got!r} != stored "
+                                    f"{want!r} (|diff| {dev:.6g} > tolerance {tolerance})")
+    return worst
 
 
 def check_installed(row):
@@ -167,17 +186,8 @@ def verify_entry_file(entry_path, board_dir=None, *, sample=3, all_episodes=Fals
             task, s = ep["task"], int(ep["eval_seed"])
             if actor is None:
                 actor = residual_actor(row, policies[rid][0], spec, factory, task, s)
-            env = core.make_rep_env(core.residual_env(task, s, alpha=row["identity"]["alpha"]), spec, factory)
-            r_res = core.run_episode(env, actor)
-            r_exp = core.expert_return(task, s)
-            for what, got, want in (("residual", r_res, ep["return_residual"]),
-                                    ("expert", r_exp, ep["return_expert"])):
-                dev = abs(float(got) - float(want))
-                worst = max(worst, dev)
-                if dev > tolerance:
-                    raise VerificationError(
-                        f"entry {name!r}: run {rid} {task} seed {s}: re-run {what} return {got!r} != "
-                        f"stored {want!r} (|diff| {dev:.6g} > tolerance {tolerance})")
+            worst = max(worst, rerun_paired(f"entry {name!r}: run {rid}", row, spec, factory, actor, ep,
+                                            tolerance))
             checked += 1
         log(f"[verify] {name} run {rid} ({row['env']}, seed {row['seed']}): {len(pick)} of {len(eps)} "
             f"episodes reproduced")
