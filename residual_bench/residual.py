@@ -105,6 +105,13 @@ class ResidualEnv(dm_env.Environment):
             self._reset_next = True
         return ts._replace(observation=self._observe(o, record))
 
+    def rng_state(self):
+        """The plant's generators between episodes (the expert is deterministic)."""
+        return self.plant.rng_state()
+
+    def set_rng_state(self, state):
+        self.plant.set_rng_state(state)
+
     def observation_spec(self):
         n = self._zeros_record.size
         return collections.OrderedDict(

@@ -71,6 +71,11 @@ class EnvironmentLoop:
     def episodes(self):
         return self._episodes
 
+    def resume_at(self, steps, episodes):
+        """Continue the counts of a run restored from a snapshot taken after
+        ``steps`` steps and ``episodes`` episodes (what ``run`` measures from)."""
+        self._steps, self._episodes = _check_count("steps", steps), _check_count("episodes", episodes)
+
     def _log(self, result):
         if self._logger is None:
             return

@@ -409,6 +409,43 @@ class ReplayBuffer:
     def __len__(self):
         return self._size
 
+    # -- snapshots (pickling) -------------------------------------------------------
+    _FIXED = (("_action", 0), ("_reward", 0), ("_discount", 0), ("_boundary", -1))
+
+    def __getstate__(self):
+        """Pickled with only the slots in use while the ring has not wrapped
+        (a snapshot at 25k of a 100k-capacity run holds 25k transitions, not 100k)."""
+        d = dict(self.__dict__)
+        if self._leaves is not None and self._count < self.capacity:
+            n = self._count
+            main = object.__new__(_ObsStore)
+            main.__dict__.update(self._main.__dict__, arrays=[a[:n + 1] for a in self._main.arrays])
+            d["_main"] = main
+            for name, _ in self._FIXED:
+                d[name] = d[name][:n]
+            d["_trimmed"] = True
+        return d
+
+    def __setstate__(self, d):
+        trimmed = d.pop("_trimmed", False)
+        self.__dict__.update(d)
+        if trimmed:         # back to full size; np.zeros leaves the unused pages unallocated
+            def padded(a, rows, fill):
+                new = np.zeros((rows,) + a.shape[1:], a.dtype)
+                if fill:
+                    new[a.shape[0]:] = fill
+                new[:a.shape[0]] = a
+                return new
+
+            self._main.arrays = [padded(a, self._main.size, 0) for a in self._main.arrays]
+            for name, fill in self._FIXED:
+                setattr(self, name, padded(getattr(self, name), self.capacity, fill))
+
+    @property
+    def added(self):
+        """Transitions ever added (``len`` stops growing at the capacity)."""
+        return self._count
+
     @property
     def observation_structure(self):
         """The treedef of stored observations (None before the first add)."""

@@ -242,6 +242,19 @@ class LocomotionTask(control.Task):
         self._t = 0
         self._lam = 0.0
 
+    # -- the generators between episodes (training snapshots) ----------------------
+    def rng_state(self):
+        """The states of the reset-noise and perturbation generators: with them, the
+        episodes after an episode boundary are drawn exactly as they would have been."""
+        return {"init": self._init_rng.bit_generator.state, "pert": self._pert_rng.bit_generator.state}
+
+    def set_rng_state(self, state):
+        """Install :meth:`rng_state`'s output (taken on a task of the same spec)."""
+        if not isinstance(state, dict) or set(state) != {"init", "pert"}:
+            raise ValueError(f"{self.NAME}: rng state must be a dict with keys 'init' and 'pert', got {state!r}")
+        self._init_rng.bit_generator.state = state["init"]
+        self._pert_rng.bit_generator.state = state["pert"]
+
     def reset_state(self, rng):
         """Gymnasium's ``reset_model`` noise (uniform for qpos and qvel)."""
         n = self.RESET_NOISE
@@ -346,6 +359,13 @@ class Plant(control.Environment):
         self._obs_spec = task.observation_spec(physics)
         self._act_spec = task.action_spec(physics)
         self._layout = plant_layout(task, physics)
+
+    def rng_state(self):
+        """The task's generators (:meth:`LocomotionTask.rng_state`); the physics is reset each episode."""
+        return self._task.rng_state()
+
+    def set_rng_state(self, state):
+        self._task.set_rng_state(state)
 
     def step(self, action):
         if self._reset_next_step:

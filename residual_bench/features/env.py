@@ -62,6 +62,14 @@ class RepresentationEnv(dm_env.Environment):
         ts = self.env.step(action)
         return self._phi(ts, first=ts.first())
 
+    def rng_state(self):
+        """The residual env's generators between episodes. A representation starts
+        afresh every episode (``first=True``), so it adds none."""
+        return self.env.rng_state()
+
+    def set_rng_state(self, state):
+        self.env.set_rng_state(state)
+
     def observation_spec(self):
         return self.rep.spec
 

@@ -316,7 +316,25 @@ def _checkpoint_steps(checkpoints, steps):
     return cps
 
 
-def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=None):
+#: the format of :func:`train_residual`'s training states
+TRAINING_STATE_FORMAT = 1
+
+
+def training_lineage(spec) -> dict:
+    """What a run's training up to any step depends on: its readable fields and
+    identity without ``train_steps`` (the replay's capacity comes from the
+    budget, not from ``train_steps``). Runs of one lineage take the same steps
+    until the shorter one stops, so a state of one continues another
+    (:func:`train_residual` ``resume``)."""
+    ident = dict(spec["identity"] if "identity" in spec else run_identity(spec))
+    ident.pop("train_steps", None)
+    readable = {k: spec[k] for k in ("entry", "env", "mixture", "representation", "seed", "budget",
+                                     "benchmark_version") if k in spec}
+    return _jsonable({**readable, "identity": ident})
+
+
+def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=None, on_state=None,
+                   resume=None):
     """Train the residual of a representation run spec.
 
     ``checkpoints`` (increasing step counts up to the run's training steps) and
@@ -325,8 +343,18 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
     steps would stop -- and calls ``on_checkpoint`` with the steps done so far
     (evaluation at a checkpoint reads the agent, never changes its training).
 
+    Training states (to continue a run in another process): ``on_state(state)``
+    is called after each checkpoint's ``on_checkpoint`` with a picklable dict:
+    ``steps``, ``episodes``, the agent's state (``SACAgent.save_state``), the
+    env's generators and the run's :func:`training_lineage`. ``resume=state``
+    continues from it bit for bit -- an interrupted run, or one extended to more
+    steps or checkpoints: ``state["lineage"]`` must be this spec's, and
+    checkpoints at or before ``state["steps"]`` are taken as done (no
+    ``on_checkpoint``).
+
     Returns ``(agent, info, train_env)``; ``info`` holds the training steps,
-    episodes, wall time and last returns."""
+    episodes, wall time and last returns (from the start of the run, resumed
+    or not)."""
     from residual_bench.agents import EnvironmentLoop, make_environment_spec
     from residual_bench.agents.sac import SACAgent
     from residual_bench.features.encoders import make_encoder
@@ -338,6 +366,15 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
     cps = _checkpoint_steps(checkpoints, steps)
     if cps and not callable(on_checkpoint):
         raise ValueError("checkpoints given without an on_checkpoint callable")
+    if on_state is not None and not callable(on_state):
+        raise ValueError(f"on_state must be callable, got {on_state!r}")
+    lineage = training_lineage(spec) if (on_state is not None or resume is not None) else None
+    if resume is not None:
+        if not isinstance(resume, dict) or resume.get("format") != TRAINING_STATE_FORMAT:
+            raise ValueError(f"resume: not a training state of format {TRAINING_STATE_FORMAT}")
+        if resume["lineage"] != lineage:
+            raise ValueError("resume: the state is of another training lineage than this spec "
+                             f"(state: {json.dumps(resume['lineage'], sort_keys=True)[:300]}...)")
     config = residual_config(budget, version=version, **_sac_overrides(hp))
     task = f"{spec['env']}/{spec['mixture']}-{version}"
     train_env = make_rep_env(residual_env(task, int(spec["seed"]), alpha=resolved_alpha(hp, version)),
@@ -347,14 +384,25 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
     agent = SACAgent(env_spec, config, seed=int(spec["seed"]), encoder=encoder)
     t0 = time.time()
     loop = EnvironmentLoop(train_env, agent, logger=log)
-    results = []
+    results, wall0 = [], 0.0
+    if resume is not None:
+        agent.load_state(resume["agent"])
+        train_env.set_rng_state(resume["env"])
+        loop.resume_at(resume["steps"], resume["episodes"])
+        results, wall0 = list(resume["results"]), float(resume["train_wall_s"])
     for target in sorted(set(cps) | {steps}):
-        if target > loop.steps:   # run(num_steps) stops at the first episode boundary >= target
+        if target <= loop.steps and resume is not None:
+            continue                        # done before the state was taken
+        if target > loop.steps:             # run(num_steps) stops at the first episode boundary >= target
             results += loop.run(num_steps=target - loop.steps)
         if target in cps:
             on_checkpoint(agent, loop.steps, train_env)
+            if on_state is not None:
+                on_state({"format": TRAINING_STATE_FORMAT, "lineage": lineage, "steps": loop.steps,
+                          "episodes": loop.episodes, "results": list(results), "agent": agent.save_state(),
+                          "env": train_env.rng_state(), "train_wall_s": wall0 + time.time() - t0})
     info = {"train_steps": sum(r["episode_length"] for r in results), "train_episodes": len(results),
-            "train_wall_s": time.time() - t0,
+            "train_wall_s": wall0 + time.time() - t0,
             "train_return_last": float(np.mean([r["episode_return"] for r in results[-5:]]))}
     return agent, info, train_env
 

@@ -13,10 +13,18 @@ checkpoints are part of its key. Files, under ``out`` (default
 
 * ``runs/<key>.json`` -- the run's spec, identity, checkpoints done, wall
   times, the policy's sha256 at each checkpoint; ``runs/<key>.csv`` -- its
-  paired episodes so far (both rewritten atomically after each checkpoint, so
-  an interrupted run leaves its finished checkpoints and restarts from zero);
+  paired episodes so far (both rewritten atomically after each checkpoint);
 * ``policies/<key>/<steps>.msgpack`` (+ sha256) -- the residual policy at each
   checkpoint;
+* ``states/<key>.pkl`` -- the training state after the last checkpoint
+  (``core.train_residual`` ``on_state``; a local file, never committed: a few
+  hundred MB). An interrupted run continues from it; so does a longer run of
+  the same lineage (``core.training_lineage``) whose checkpoints begin with a
+  finished run's -- e.g. ``--checkpoints ...,200000,400000`` after
+  ``...,200000``: it takes over that run's checkpoints, files and state (the
+  shorter run's files are removed, its key recorded as ``extended_from``) and
+  trains only the new steps, bit for bit as a run never stopped. Without a
+  state a run starts from zero;
 * ``curves.csv`` (every paired episode of every run) and ``summary.csv`` (per
   env / mixture / representation / checkpoint: runs, episodes, mean diff, SD,
   95% t-interval over the paired episodes, SD of the per-run means), and one
@@ -31,6 +39,8 @@ import hashlib
 import io
 import json
 import os
+import pickle
+import shutil
 import time
 
 import numpy as np
@@ -166,6 +176,19 @@ def _expert_returns(spec, out, log):
     return rets
 
 
+def _live_statuses(out):
+    """``{key: status}`` of the runs under ``out``, less any a longer run has taken
+    over (named by its ``extended_from``) whose files were left behind."""
+    runs_dir = os.path.join(out, "runs")
+    statuses = {}
+    for name in sorted(os.listdir(runs_dir)):
+        if name.endswith(".json"):
+            with open(os.path.join(runs_dir, name)) as f:
+                statuses[name[:-5]] = json.load(f)
+    superseded = {st.get("extended_from") for st in statuses.values()}
+    return {k: st for k, st in statuses.items() if k not in superseded}
+
+
 def _status(out, key):
     path = os.path.join(out, "runs", f"{key}.json")
     if not os.path.exists(path):
@@ -174,8 +197,91 @@ def _status(out, key):
         return json.load(f)
 
 
+def _state_path(out, key):
+    return os.path.join(out, "states", f"{key}.pkl")
+
+
+def _save_state(out, key, state, train_wall_s):
+    path = _state_path(out, key)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    tmp = f"{path}.{os.getpid()}.tmp"
+    with open(tmp, "wb") as f:
+        pickle.dump({"train_wall_s": float(train_wall_s), "state": state}, f, protocol=5)
+    os.replace(tmp, path)
+
+
+def _held_by_other(out, key):
+    """Whether a live process other than this one holds ``key``'s claim."""
+    try:
+        pid = int(open(os.path.join(out, "runs", f"{key}.lock")).read().strip() or 0)
+        if pid == os.getpid():
+            return False
+        os.kill(pid, 0)
+        return True
+    except (OSError, ValueError):
+        return False
+
+
+def _continuation(spec, out):
+    """Where a run continues from: ``(source key, source status, checkpoints kept,
+    their rows, saved state)`` -- the unfinished run itself, or the run of its
+    lineage with the most checkpoints whose spec's checkpoints begin its own and
+    that no other live process holds -- among runs with a saved state; None to
+    start from zero."""
+    key, cps = spec["run_key"], list(spec["checkpoints"])
+    runs_dir = os.path.join(out, "runs")
+    lineage, best = None, None
+    for name in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else ():
+        k = name[:-5]
+        if not name.endswith(".json") or not os.path.exists(_state_path(out, k)):
+            continue
+        st = _status(out, k)
+        theirs = list(st["spec"]["checkpoints"])
+        if k == key:
+            if st.get("complete"):
+                continue
+        elif not (len(theirs) < len(cps) and cps[:len(theirs)] == theirs) or _held_by_other(out, k):
+            continue
+        lineage = lineage or core.training_lineage(spec)
+        if core.training_lineage(st["spec"]) != lineage:
+            continue
+        if best is None or len(st["checkpoints_done"]) > len(best[1]["checkpoints_done"]):
+            best = (k, st)
+    if best is None:
+        return None
+    k, st = best
+    with open(_state_path(out, k), "rb") as f:
+        saved = pickle.load(f)
+    at = saved["state"]["steps"]
+    kept = [cp for cp in st["checkpoints_done"] if st["steps"][str(cp)] <= at]
+    csv_path = os.path.join(runs_dir, f"{k}.csv")
+    rows = [r for r in (_read_csv(csv_path) if os.path.exists(csv_path) else []) if int(r["checkpoint"]) in kept]
+    return k, st, kept, rows, saved
+
+
+def _take_over(out, key, source, status, rows):
+    """Write ``key``'s files from the kept part of ``source``'s, move its state,
+    then remove ``source``'s files (``extended_from`` keeps collect from pooling
+    both should that removal not happen)."""
+    src_pol, pol = os.path.join(out, "policies", source), os.path.join(out, "policies", key)
+    os.makedirs(pol, exist_ok=True)
+    for cp in status["checkpoints_done"]:
+        for ext in ("", ".sha256"):
+            shutil.copyfile(os.path.join(src_pol, f"{cp}.msgpack{ext}"), os.path.join(pol, f"{cp}.msgpack{ext}"))
+    _write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
+    _write_json(os.path.join(out, "runs", f"{key}.json"), status)
+    os.replace(_state_path(out, source), _state_path(out, key))
+    for ext in (".json", ".csv"):
+        path = os.path.join(out, "runs", f"{source}{ext}")
+        if os.path.exists(path):
+            os.unlink(path)
+    shutil.rmtree(src_pol, ignore_errors=True)
+
+
 def run_curve(spec, out, log=print):
-    """Train one curve run, evaluating at each checkpoint; returns its status dict."""
+    """Train one curve run, evaluating at each checkpoint; returns its status dict.
+    Continues from a saved training state where there is one (see the module
+    docstring)."""
     os.makedirs(os.path.join(out, "runs"), exist_ok=True)
     key = spec["run_key"]
     label = f"{spec['env']}/{spec['mixture']}/{spec['representation']}/seed{spec['seed']}"
@@ -185,8 +291,25 @@ def run_curve(spec, out, log=print):
     status = {"spec": public, "checkpoints_done": [], "steps": {}, "train_wall_s": {}, "eval_wall_s": {},
               "policy_sha256": {}, "privileged_used": False, "complete": False,
               "code_version": core.code_version()}
-    rows = []
-    t0 = time.time()
+    rows, resume, wall0 = [], None, 0.0
+    cont = _continuation(spec, out)
+    if cont is not None:
+        source, st, kept, old_rows, saved = cont
+        resume, wall0 = saved["state"], saved["train_wall_s"]
+        rows = [dict(r, run_key=key) for r in old_rows]
+        for field in ("steps", "train_wall_s", "eval_wall_s", "policy_sha256"):
+            status[field] = {str(cp): st[field][str(cp)] for cp in kept}
+        status.update(checkpoints_done=list(kept), privileged_used=st["privileged_used"],
+                      code_version=st["code_version"],
+                      resumed=st.get("resumed", []) + [{"steps": resume["steps"], "from": source,
+                                                        "code_version": core.code_version()}])
+        if source != key:
+            status["extended_from"] = source
+            _take_over(out, key, source, status, rows)
+        whose = "its" if source == key else f"run {source}'s"
+        log(f"[curves] {label}: continues from {whose} training state at {resume['steps']} steps "
+            f"(checkpoints {kept} kept)")
+    t0 = time.time() - wall0
     eval_time = [0.0]
 
     def on_checkpoint(agent, steps, train_env):
@@ -218,8 +341,11 @@ def run_curve(spec, out, log=print):
         log(f"[curves] {label} @ {cp} ({steps} steps): diff {d.mean():+.1f} ± {d.std(ddof=1):.1f} "
             f"(n={d.size}) train {status['train_wall_s'][str(cp)]:.0f}s eval {time.time() - te:.0f}s")
 
+    def on_state(state):
+        _save_state(out, key, state, time.time() - t0 - eval_time[0])
+
     _, info, train_env = core.train_residual(spec, factory=factory, checkpoints=spec["checkpoints"],
-                                             on_checkpoint=on_checkpoint)
+                                             on_checkpoint=on_checkpoint, on_state=on_state, resume=resume)
     status["privileged_used"] = status["privileged_used"] or bool(train_env.privileged_used)
     status["complete"] = status["checkpoints_done"] == spec["checkpoints"]
     status["train_episodes"] = info["train_episodes"]
@@ -346,9 +472,7 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
     rng = np.random.default_rng(seed)
     n_runs = n_cps = n_eps = 0
     worst = 0.0
-    for name in sorted(n for n in os.listdir(runs_dir) if n.endswith(".json")):
-        key = name[:-5]
-        status = json.load(open(os.path.join(runs_dir, name)))
+    for key, status in sorted(_live_statuses(out).items()):
         spec = status["spec"]
         if run_key(spec) != key:
             raise V.VerificationError(f"curve run {key}: its spec does not hash to its key (edited identity?)")
@@ -570,12 +694,12 @@ def collect(out):
     runs_dir = os.path.join(out, "runs")
     if not os.path.isdir(runs_dir):
         raise ValueError(f"no curve runs under {out!r} (expected {runs_dir}/)")
-    rows, statuses = [], {}
-    for name in sorted(os.listdir(runs_dir)):
-        if name.endswith(".csv"):
-            rows += _read_csv(os.path.join(runs_dir, name))
-        elif name.endswith(".json"):
-            statuses[name[:-5]] = json.load(open(os.path.join(runs_dir, name)))
+    statuses = _live_statuses(out)
+    rows = []
+    for key in sorted(statuses):
+        path = os.path.join(runs_dir, f"{key}.csv")
+        if os.path.exists(path):
+            rows += _read_csv(path)
     # one folder, one recipe: runs of one representation under other hyperparameters are never pooled
     hps = {}
     for key, st in statuses.items():

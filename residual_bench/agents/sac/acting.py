@@ -214,6 +214,38 @@ class SACAgent:
                     self.learner.step()
             self.actor.update()
 
+    # -- training snapshots ---------------------------------------------------------
+    def save_state(self):
+        """Everything the agent's training continues from, taken at an episode
+        boundary: the learner's :class:`TrainingState` (numpy), the actor's key, the
+        warm-up generator, the counters and the replay (the object itself: pickle
+        it, see ``ReplayBuffer.__getstate__``). :meth:`load_state` on a fresh agent
+        of the same spec, config and seed continues bit for bit."""
+        if self._next_obs is not None or self._spec is not None:
+            raise RuntimeError("SACAgent.save_state: not at an episode boundary (an episode is under way)")
+        return {"learner": jax.tree_util.tree_map(np.asarray, self.learner.state),
+                "actor_key": np.asarray(self.actor._key), "rng": self._rng.bit_generator.state,
+                "num_observed": int(self.num_observed), "num_updates": int(self.num_updates),
+                "replay": self.replay}
+
+    def load_state(self, state):
+        """Install :meth:`save_state`'s output (from an agent of the same spec,
+        config and seed; the replay's capacity must match)."""
+        missing = {"learner", "actor_key", "rng", "num_observed", "num_updates", "replay"} - set(state)
+        if missing:
+            raise ValueError(f"SACAgent.load_state: the state lacks {sorted(missing)}")
+        replay = state["replay"]
+        if replay.capacity != self.replay.capacity:
+            raise ValueError(f"SACAgent.load_state: the saved replay holds up to {replay.capacity} transitions, "
+                             f"this agent's up to {self.replay.capacity}")
+        self.learner.restore(state["learner"])
+        self.replay.__dict__.update(replay.__dict__)    # the learner samples from this very object
+        self.actor.update()
+        self.actor._key = jnp.asarray(state["actor_key"])
+        self._rng.bit_generator.state = state["rng"]
+        self.num_observed, self.num_updates = int(state["num_observed"]), int(state["num_updates"])
+        self._last_obs = self._next_obs = self._spec = self._warmup_actor = None
+
     def eval_actor(self):
         """A deterministic actor (tanh of the mean) on a snapshot of the current policy."""
         return SACActor(self.networks, params=self.learner.get_variables(["policy"])[0], deterministic=True)

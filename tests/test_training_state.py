@@ -1,0 +1,157 @@
+"""Training states (issue 12 §1): a run continued from a state taken in another
+process -- resumed after an interruption, or extended to more steps -- trains
+bit for bit as the run that was never stopped."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+from residual_bench.agents.replay import ReplayBuffer
+from residual_bench.protocol import core, curves
+
+
+def _tiny(spec, steps):
+    spec = dict(spec, train_steps=steps)
+    spec["hyperparameters"] = dict(spec["hyperparameters"],
+                                   sac={"min_replay_size": 200, "max_replay_size": 400, "batch_size": 16,
+                                        "hidden_sizes": [16, 16]})
+    spec["identity"] = core.run_identity(spec)
+    return spec
+
+
+def _obs(rng, t):
+    a = rng.standard_normal((3, 3)).astype(np.float32)
+    return {"rg2d": a + a.T, "features": np.full(2, t, np.float32)}
+
+
+def _feed(buf, n, seed=0, episode=7):
+    rng = np.random.default_rng(seed)
+    o = _obs(rng, 0)
+    for t in range(n):
+        o2 = _obs(rng, t + 1)
+        buf.add(o, rng.uniform(-1, 1, 2), float(t), 0.0 if (t + 1) % episode == 0 else 1.0, o2)
+        o = _obs(rng, -t) if (t + 1) % episode == 0 else o2    # a new episode starts elsewhere
+
+
+def _same_batches(a, b, n=5):
+    for _ in range(n):
+        x, y = a.sample(8), b.sample(8)
+        for u, v in zip(jax_leaves(x), jax_leaves(y)):
+            assert u.dtype == v.dtype and u.tobytes() == v.tobytes()
+
+
+def jax_leaves(t):
+    import jax
+
+    return jax.tree_util.tree_leaves(t)
+
+
+def test_a_pickled_replay_keeps_only_the_slots_in_use_and_samples_the_same():
+    big = ReplayBuffer(10_000, seed=3, symmetric=("rg2d",))
+    _feed(big, 50)
+    blob = pickle.dumps(big)
+    full = pickle.dumps(big.__dict__["_main"].arrays)        # what the untrimmed ring would cost
+    assert len(blob) < len(full) / 20
+    back = pickle.loads(blob)
+    assert back.capacity == 10_000 and len(back) == 50 and back.added == 50
+    _same_batches(big, back)
+    _feed(big, 30, seed=1)
+    _feed(back, 30, seed=1)
+    _same_batches(big, back)
+
+
+def _policy(agent):
+    return core.policy_bytes(agent)
+
+
+def test_a_run_resumed_or_extended_from_a_state_trains_as_the_run_never_stopped():
+    (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [600])
+    long, short = _tiny(spec, 1500), _tiny(spec, 600)
+    assert core.training_lineage(long) == core.training_lineage(short)
+    seen_full = []
+    full, info_full, _ = core.train_residual(long, checkpoints=[600, 1500],
+                                             on_checkpoint=lambda a, s, e: seen_full.append((s, _policy(a))))
+
+    # the 600-step run, its state pickled as a worker process would write it
+    states = []
+    core.train_residual(short, checkpoints=[600], on_checkpoint=lambda *a: None,
+                        on_state=lambda st: states.append(pickle.dumps(st)))
+    (last,) = [pickle.loads(b) for b in states]
+    assert last["steps"] == seen_full[0][0]
+    # the replay's capacity does not follow train_steps; here it has wrapped (pickled in full)
+    replay = last["agent"]["replay"]
+    assert replay.capacity == 400 and replay.added == last["steps"] > 400 and len(replay) == 400
+
+    # extended to 1500 steps from it: only the new checkpoint is evaluated, training goes on
+    seen = []
+    ext, info_ext, _ = core.train_residual(long, checkpoints=[600, 1500], resume=last,
+                                           on_checkpoint=lambda a, s, e: seen.append((s, _policy(a))))
+    assert seen == seen_full[1:]
+    assert _policy(ext) == _policy(full)
+    assert info_ext["train_steps"] == info_full["train_steps"]
+    assert info_ext["train_episodes"] == info_full["train_episodes"]
+
+    other = _tiny(curves.curve_specs(["hopper"], ["raw"], [1], [600])[0], 1500)
+    with pytest.raises(ValueError, match="another training lineage"):
+        core.train_residual(other, resume=last)
+
+
+def _tiny_curve(checkpoints):
+    (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], checkpoints, eval_episodes=1)
+    spec = _tiny(spec, checkpoints[-1])
+    spec["run_key"] = curves.run_key(spec)
+    return spec
+
+
+def _episodes(out, key):
+    import csv
+
+    with open(f"{out}/runs/{key}.csv") as f:
+        return [{k: v for k, v in r.items() if k != "run_key"} for r in csv.DictReader(f)]
+
+
+def test_curve_runs_continue_from_their_state_when_interrupted_or_extended(tmp_path, monkeypatch):
+    import json
+    import os
+
+    fresh = _tiny_curve([300, 700])
+    curves.run_curves([fresh], str(tmp_path / "fresh"), log=lambda m: None)
+    want = _episodes(tmp_path / "fresh", fresh["run_key"])
+
+    # extended: a finished 300-step run is taken over by the 300/700 run, which trains only the rest
+    out, logs = str(tmp_path / "ext"), []
+    short = _tiny_curve([300])
+    curves.run_curves([short], out, log=logs.append)
+    assert os.path.exists(f"{out}/states/{short['run_key']}.pkl")
+    calls = []
+    real = core.evaluate_paired
+    monkeypatch.setattr(core, "evaluate_paired", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert curves.run_curves([fresh], out, log=logs.append)["done"] == 1
+    assert len(calls) == 1                       # the 300 checkpoint was not evaluated again
+    assert any(f"continues from run {short['run_key']}'s training state" in m for m in logs)
+    assert sorted(os.listdir(f"{out}/runs")) == [f"{fresh['run_key']}.csv", f"{fresh['run_key']}.json"]
+    assert not os.path.exists(f"{out}/policies/{short['run_key']}")
+    status = json.load(open(f"{out}/runs/{fresh['run_key']}.json"))
+    assert status["complete"] and status["extended_from"] == short["run_key"]
+    assert _episodes(out, fresh["run_key"]) == want
+    assert [(s["checkpoint"], s["runs"]) for s in curves.collect(out)] == [(300, 1), (700, 1)]
+    assert curves.verify_curves(out, log=lambda m: None)["checkpoints"] == 2
+
+    # interrupted after its first checkpoint: the rerun continues from its own state
+    out = str(tmp_path / "cut")
+
+    def cut(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt("the session ended")
+        return real(*a, **k)
+
+    monkeypatch.setattr(core, "evaluate_paired", cut)
+    with pytest.raises(KeyboardInterrupt):
+        curves.run_curve(fresh, out, log=lambda m: None)
+    logs = []
+    monkeypatch.setattr(core, "evaluate_paired", real)
+    assert curves.run_curves([fresh], out, log=logs.append)["done"] == 1
+    assert any("continues from its training state" in m for m in logs)
+    assert _episodes(out, fresh["run_key"]) == want
