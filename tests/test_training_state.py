@@ -155,3 +155,36 @@ def test_curve_runs_continue_from_their_state_when_interrupted_or_extended(tmp_p
     assert curves.run_curves([fresh], out, log=logs.append)["done"] == 1
     assert any("continues from its training state" in m for m in logs)
     assert _episodes(out, fresh["run_key"]) == want
+
+
+def test_a_board_run_with_a_state_dir_continues_from_its_saved_state(tmp_path, monkeypatch):
+    import os
+
+    monkeypatch.setattr(core, "STATE_EVERY", 300)
+    (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [700], eval_episodes=1)
+    spec = _tiny(dict(spec, eval_tasks=["hopper/mismatch-v2"], eval_seeds=[10000]), 700)
+    plain = core.execute_run(spec)
+    states = tmp_path / "results.sqlite.states"
+    real = core.train_residual
+
+    def killed(*a, on_state=None, **k):          # the worker dies right after its first saved state
+        def once(state):
+            on_state(state)
+            raise KeyboardInterrupt("worker killed")
+        return real(*a, on_state=once, **k)
+
+    monkeypatch.setattr(core, "train_residual", killed)
+    with pytest.raises(KeyboardInterrupt):
+        core.execute_run(dict(spec, state_dir=str(states)))
+    assert len(os.listdir(states)) == 1
+    resumed_at = []
+
+    def spy(*a, resume=None, **k):
+        resumed_at.append(None if resume is None else resume["steps"])
+        return real(*a, resume=resume, **k)
+
+    monkeypatch.setattr(core, "train_residual", spy)
+    again = core.execute_run(dict(spec, state_dir=str(states)))
+    assert resumed_at and 300 <= resumed_at[0] < 700
+    assert again["policy"] == plain["policy"] and again["episodes"] == plain["episodes"]
+    assert os.listdir(states) == []              # removed once the run has trained

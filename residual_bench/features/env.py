@@ -62,6 +62,10 @@ class RepresentationEnv(dm_env.Environment):
         ts = self.env.step(action)
         return self._phi(ts, first=ts.first())
 
+    def carry_privileged_used(self, used):
+        """A run continued from a training state keeps the flag it had (never clears it)."""
+        self._privileged_used = self._privileged_used or bool(used)
+
     def rng_state(self):
         """The residual env's generators between episodes. A representation starts
         afresh every episode (``first=True``), so it adds none."""

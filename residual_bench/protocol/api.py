@@ -49,6 +49,15 @@ def _open_store(store, version=None):
     return s
 
 
+def states_dir(store):
+    """Where a store's runs keep their training states while they train: ``<store
+    file>.states/`` (None for an in-memory store)."""
+    path = store.path
+    if path == ":memory:" or path.startswith("file::memory:"):
+        return None
+    return os.path.abspath(path) + ".states"
+
+
 def leaderboard_dir(out=None):
     return out if out is not None else os.path.join(os.getcwd(), "leaderboard")
 
@@ -106,6 +115,7 @@ def _run_manifests(manifests, budget, store, address=None, num_cpus=None, tasks=
     for man in manifests:  # before any training: privilege measured, not declared
         submission.check_privileged(man)
     specs, plan, seeds_by_version = [], [], {}
+    states = states_dir(store)
     for man in manifests:
         version = man.benchmark_version
         b = benchmark.protocol(version).budget(budget)
@@ -119,6 +129,8 @@ def _run_manifests(manifests, budget, store, address=None, num_cpus=None, tasks=
         for spec in s:
             spec["expert_returns"] = {k: v for k, v in expert_rets.items()
                                       if k.split("|")[0] in spec["eval_tasks"]}
+            if states:
+                spec["state_dir"] = states    # training states: a killed run continues (core.STATE_EVERY)
         specs += s
         plan.append((man, man_tasks, list(b.eval_seeds)))
     summary = runner.run_many(specs, core.execute_run, store, address=address, num_cpus=num_cpus, log=log)

@@ -390,6 +390,7 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
         train_env.set_rng_state(resume["env"])
         loop.resume_at(resume["steps"], resume["episodes"])
         results, wall0 = list(resume["results"]), float(resume["train_wall_s"])
+        train_env.carry_privileged_used(resume["privileged_used"])
     for target in sorted(set(cps) | {steps}):
         if target <= loop.steps and resume is not None:
             continue                        # done before the state was taken
@@ -400,7 +401,8 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
             if on_state is not None:
                 on_state({"format": TRAINING_STATE_FORMAT, "lineage": lineage, "steps": loop.steps,
                           "episodes": loop.episodes, "results": list(results), "agent": agent.save_state(),
-                          "env": train_env.rng_state(), "train_wall_s": wall0 + time.time() - t0})
+                          "env": train_env.rng_state(), "privileged_used": train_env.privileged_used,
+                          "train_wall_s": wall0 + time.time() - t0})
     info = {"train_steps": sum(r["episode_length"] for r in results), "train_episodes": len(results),
             "train_wall_s": wall0 + time.time() - t0,
             "train_return_last": float(np.mean([r["episode_return"] for r in results[-5:]]))}
@@ -441,6 +443,53 @@ def evaluate_paired(spec, actor, tasks, seeds, factory=None, expert_returns=None
     return paired_episodes(tasks, seeds, make_env, lambda env: actor, expert_returns), rep_envs
 
 
+#: a run whose spec names a ``state_dir`` saves its training state this often (steps)
+STATE_EVERY = 25_000
+
+
+def _train_with_states(spec, factory):
+    """:func:`train_residual`, saving the training state every :data:`STATE_EVERY`
+    steps to ``spec["state_dir"]/<run id>.pkl`` when the spec names a state dir
+    (not part of the identity: resuming changes nothing, bit for bit), and
+    continuing from that file when it holds a state of this run's lineage. The
+    file is removed once the run has trained."""
+    import pickle
+
+    state_dir = spec.get("state_dir")
+    if not state_dir:
+        return train_residual(spec, factory=factory)
+    from .store import run_id_for
+
+    rid = run_id_for(spec["entry"], spec["env"], spec["mixture"], spec["representation"], spec["seed"],
+                     spec["budget"], spec["benchmark_version"], spec.get("identity") or run_identity(spec))
+    path = os.path.join(state_dir, f"{rid}.pkl")
+    resume = None
+    if os.path.exists(path):
+        try:
+            with open(path, "rb") as f:
+                saved = pickle.load(f)
+            resume = saved if saved.get("lineage") == training_lineage(spec) else None
+        except (OSError, EOFError, pickle.UnpicklingError, AttributeError, KeyError):
+            resume = None                  # unreadable or stale: train from zero
+
+    def on_state(state):
+        try:
+            os.makedirs(state_dir, exist_ok=True)
+            tmp = f"{path}.{os.getpid()}.tmp"
+            with open(tmp, "wb") as f:
+                pickle.dump(state, f, protocol=5)
+            os.replace(tmp, path)
+        except OSError:
+            pass                           # a state that cannot be written only costs a restart
+
+    steps = int(spec.get("train_steps") or get_budget(spec["budget"], spec["benchmark_version"]).train_steps)
+    out = train_residual(spec, factory=factory, checkpoints=list(range(STATE_EVERY, steps, STATE_EVERY)),
+                         on_checkpoint=lambda *a: None, on_state=on_state, resume=resume)
+    if os.path.exists(path):
+        os.unlink(path)
+    return out
+
+
 def execute_run(spec):
     """Worker: one training run (or agent evaluation) -> paired episodes.
 
@@ -462,7 +511,7 @@ def execute_run(spec):
     rep_envs = []
     policy = None
     if spec["kind"] == "representation":
-        agent, info, train_env = train_residual(spec, factory=factory)
+        agent, info, train_env = _train_with_states(spec, factory)
         policy = policy_bytes(agent)
         checksums["policy"] = hashlib.sha256(policy).hexdigest()
         episodes, rep_envs = evaluate_paired(spec, agent.eval_actor(), spec["eval_tasks"], spec["eval_seeds"],
