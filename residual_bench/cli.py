@@ -101,6 +101,14 @@ def _cmd_submit(args):
     return 0
 
 
+def _cmd_rescore_expert(args):
+    man = experts.rescore(args.env, args.run_dir or f"runs/experts/{args.env}", episodes=args.episodes,
+                          top=args.top, rule=args.select)
+    print(f"[{args.env}] policy.msgpack is now the candidate at {man['training_steps']} steps: "
+          f"{man['selection_return']:.1f} on seeds {man['selection_seeds'][0]}..{man['selection_seeds'][1]}")
+    return 0
+
+
 def _cmd_ship_expert(args):
     from residual_bench import experts
 
@@ -229,6 +237,14 @@ def build_parser():
     sh.add_argument("env", choices=["hopper", "walker2d", "ant"])
     sh.add_argument("--from", dest="run_dir", default=None, help="training run folder (default runs/experts/ENV)")
     sh.set_defaults(func=_cmd_ship_expert)
+    rs = sub.add_parser("rescore-expert", help="re-evaluate a training run's best evaluated policies on more "
+                        "seeds and make the best its policy (before ship-expert)")
+    rs.add_argument("env", choices=["hopper", "walker2d", "ant"])
+    rs.add_argument("--from", dest="run_dir", default=None, help="training run folder (default runs/experts/ENV)")
+    rs.add_argument("--episodes", type=int, default=20, help="clean seeds 2000.. per candidate")
+    rs.add_argument("--top", type=int, default=5, help="candidates rescored (best by their training evaluation)")
+    rs.add_argument("--select", default="no-fall", choices=["mean", "no-fall"])
+    rs.set_defaults(func=_cmd_rescore_expert)
     cal = sub.add_parser("calibrate", help="measure the experts on every task and write tasks/<version>/CALIBRATION.md")
     cal.add_argument("--version", default=None, help="task version to calibrate (default: the latest)")
     cal.add_argument("--envs", default="hopper,walker2d,ant")

@@ -313,6 +313,7 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
                                         json.dumps(manifest, indent=2).encode())
             checkpoint.save(os.path.join(out, "last.msgpack"), agent.learner.state)
             _save_replay(out, r["steps"], agent.replay)
+            _save_candidate(out, r["steps"], agent.learner.get_variables(["policy"])[0], rets, lens)
 
     loop = EnvironmentLoop(plant, agent, logger=on_episode)
     loop.run(num_steps=steps)
@@ -322,6 +323,78 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
 
 
 REPLAY_FILE = "replay.pkl"
+CANDIDATES = "candidates"      # every evaluated policy of a run (local: rescore picks among them)
+#: rescoring seeds: disjoint from the selection seeds (1000..) and the clean check (0..19)
+RESCORE_SEED_BASE = 2000
+
+
+def _save_candidate(out, steps, params, rets, lens):
+    """The policy evaluated at ``steps`` and its evaluation, under ``out/candidates/``."""
+    d = os.path.join(out, CANDIDATES)
+    os.makedirs(d, exist_ok=True)
+    checkpoint.save(os.path.join(d, f"{int(steps)}.msgpack"), params)
+    path = os.path.join(d, "candidates.csv")
+    new = not os.path.exists(path)
+    with open(path, "a", newline="") as f:
+        w = csv.writer(f)
+        if new:
+            w.writerow(["steps", "mean_return", "sd_return", "falls", "episodes"])
+        w.writerow([int(steps), f"{rets.mean():.2f}", f"{rets.std(ddof=1):.2f}", int(np.sum(lens < 1000)),
+                    len(lens)])
+
+
+def rescore(env, run_dir, episodes=20, top=5, rule="no-fall", log=print):
+    """Re-evaluate a run's best candidates on more seeds and make the best its policy.
+
+    The ``top`` candidates by their training evaluation (``rule``, see
+    ``selection_score``) are rolled out on ``episodes`` further clean seeds
+    (``RESCORE_SEED_BASE``.., disjoint from the selection seeds and from the
+    clean seeds 0..19 the bars are checked on); the best by ``rule`` on those
+    becomes ``policy.msgpack`` + ``manifest.json`` in ``run_dir`` (the manifest
+    records the rescoring seeds and every candidate's score). Ten selection
+    seeds were too few: walker2d's best by them (4084 +- 70, 0/10 falls) fell
+    on 9 of 20 clean seeds. Returns the chosen manifest."""
+    if rule not in SELECTION_RULES:
+        raise ValueError(f"unknown selection rule {rule!r}; allowed: {list(SELECTION_RULES)}")
+    for name, v in (("episodes", episodes), ("top", top)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name} must be a positive int, got {v!r}")
+    d = os.path.join(run_dir, CANDIDATES)
+    path = os.path.join(d, "candidates.csv")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no candidates in {d} (train-expert keeps one per evaluation)")
+    with open(path) as f:
+        rows = {int(r["steps"]): r for r in csv.DictReader(f)}      # the last line per step wins
+    score = lambda r: (-int(r["falls"]), float(r["mean_return"])) if rule == "no-fall" \
+        else (float(r["mean_return"]),)  # noqa: E731
+    ranked = sorted((r for st, r in rows.items() if os.path.exists(os.path.join(d, f"{st}.msgpack"))),
+                    key=score, reverse=True)[:top]
+    with open(os.path.join(run_dir, "manifest.json")) as f:
+        manifest = json.load(f)
+    config = _config_from(manifest["config"])
+    obs_dim, act_dim = _dims(env)
+    template = SACNetworks(act_dim, config).policy.init(
+        jax.random.PRNGKey(0), {"observation": jnp.zeros((1, obs_dim), jnp.float32)})
+    seeds = range(RESCORE_SEED_BASE, RESCORE_SEED_BASE + episodes)
+    scored = []
+    for r in ranked:
+        steps = int(r["steps"])
+        cand = os.path.join(d, f"{steps}.msgpack")
+        params = checkpoint.restore(cand, template)
+        rets, lens = rollouts(env, Expert(env, params, config, manifest), seeds)
+        scored.append((selection_score(rets, lens, rule), steps, rets, lens))
+        log(f"[{env}] candidate {steps}: {rets.mean():.1f} ± {rets.std(ddof=1):.1f}, "
+            f"falls {int(np.sum(lens < 1000))}/{len(lens)} on seeds {seeds[0]}..{seeds[-1]}")
+    best_score, steps, rets, lens = max(scored, key=lambda x: x[0])
+    digest = checkpoint.save(os.path.join(run_dir, "policy.msgpack"),
+                             checkpoint.restore(os.path.join(d, f"{steps}.msgpack"), template))
+    manifest.update({"training_steps": steps, "sha256": digest, "selection_return": float(rets.mean()),
+                     "selection_seeds": [seeds[0], seeds[-1]], "selection_rule": rule,
+                     "selection_score": list(best_score),
+                     "rescored": [{"steps": st, "mean_return": float(x.mean()), "falls": int(np.sum(ln < 1000))}
+                                  for _, st, x, ln in scored]})
+    checkpoint.atomic_write(os.path.join(run_dir, "manifest.json"), json.dumps(manifest, indent=2).encode())
+    return manifest
 
 
 def _save_replay(out, steps, replay):

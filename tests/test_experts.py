@@ -1,5 +1,6 @@
 """Shipped experts: sha256-verified loading, numpy/jax agreement, residual env default."""
 
+import csv
 import json
 import shutil
 
@@ -117,6 +118,32 @@ def test_train_writes_a_loadable_expert_and_resume_continues_at_the_checkpoint(t
     assert man3["selection_score"][0] <= 0  # minus the number of falls
     with pytest.raises(ValueError, match="unknown selection rule 'best'.*allowed"):
         experts.train("hopper", steps=10, out=str(out), select="best")
+
+
+def test_every_evaluated_policy_is_kept_and_rescoring_makes_the_best_on_new_seeds_the_policy(tmp_path):
+    out = tmp_path / "run"
+    experts.train("hopper", steps=450, seed=0, out=str(out), config=_tiny_config(),
+                  eval_every=150, eval_episodes=2, log=lambda s: None)
+    evals = _steps(out, "evals.csv")
+    cands = out / "candidates"
+    with open(cands / "candidates.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["steps"]) for r in rows] == evals and all(r["episodes"] == "2" for r in rows)
+    for st in evals:
+        assert checkpoint.verify(str(cands / f"{st}.msgpack"))
+    lines = []
+    man = experts.rescore("hopper", str(out), episodes=3, top=2, log=lines.append)
+    assert len(lines) == 2 and all("seeds 2000..2002" in m for m in lines)
+    # the chosen one is the best of the rescored by the rule, on the rescoring seeds, and is now the policy
+    chosen = max(man["rescored"], key=lambda r: (-r["falls"], r["mean_return"]))
+    assert man["training_steps"] == chosen["steps"] and man["selection_seeds"] == [2000, 2002]
+    expert = experts.load_from(out, "hopper")
+    rets, _ = experts.rollouts("hopper", expert, range(2000, 2003))
+    assert float(rets.mean()) == pytest.approx(man["selection_return"])
+    with pytest.raises(ValueError, match="top must be a positive int"):
+        experts.rescore("hopper", str(out), top=0)
+    with pytest.raises(FileNotFoundError, match="no candidates"):
+        experts.rescore("hopper", str(tmp_path / "nothing"))
 
 
 def test_resume_restores_the_saved_replay_or_refills_for_the_asked_steps(tmp_path):
