@@ -179,6 +179,12 @@ def test_budget_rule_finds_quick_where_oracle_and_best_beat_raw_and_standard_whe
             rows += _rows("hopper", rep, cp, m + rng.normal(0, 50, 30))
     (r,) = curves.budget_rule(rows)
     assert r["quick"] == 50000 and r["standard"] == 100000
+    # beside the rule, the comparison with training runs as the unit (3 runs each here)
+    assert "per run: Welch low" in r["why"][50000] and "n = 3 vs 3" in r["why"][50000]
+    cells = {(c["checkpoint"], c["representation"]): c for c in curves.per_task(
+        [dict(x, task="hopper/nonlinear-v2") for x in rows])}
+    assert cells[(100000, "oracle")]["runs"] == 3 and cells[(100000, "oracle")]["episodes"] == 30
+    assert cells[(100000, "oracle")]["mean_diff"] == pytest.approx(400, abs=30)
     # with fewer than 3 seeds nothing qualifies
     few = [dict(x, run_key=x["representation"]) for x in rows]
     (r2,) = curves.budget_rule(few)

@@ -51,7 +51,7 @@ from residual_bench.agents import checkpoint
 from residual_bench.protocol import core
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
-           "default_out", "verify_curves", "budget_rule", "run_key"]
+           "default_out", "verify_curves", "budget_rule", "per_task", "run_key"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -594,6 +594,44 @@ def _welch(a, b):
     return d, d - half, d + half
 
 
+def _run_means(reps, rep, c):
+    """Per training run, its mean diff at checkpoint ``c`` (``reps``: rep -> checkpoint -> rows)."""
+    by_run = {}
+    for e in reps.get(rep, {}).get(c, []):
+        by_run.setdefault(e["run_key"], []).append(float(e["diff"]))
+    return np.array([np.mean(v) for v in by_run.values()])
+
+
+def per_task(rows):
+    """Mean diff per (env, mixture, checkpoint, task, representation) with its episode
+    and run counts: where a representation wins or loses inside the suite."""
+    g = {}
+    for r in rows:
+        g.setdefault((r["env"], r["mixture"], int(r["checkpoint"]), r["task"], r["representation"]),
+                     []).append(r)
+    return [{"env": k[0], "mixture": k[1], "checkpoint": k[2], "task": k[3], "representation": k[4],
+             "episodes": len(v), "runs": len({e["run_key"] for e in v}),
+             "mean_diff": float(np.mean([float(e["diff"]) for e in v]))} for k, v in sorted(g.items())]
+
+
+def _per_task_md(rows):
+    cells = per_task(rows)
+    reps = sorted({c["representation"] for c in cells}, key=lambda r: (r != "raw", r))
+    lines = ["## Per task", "", "Mean diff per task and checkpoint (episodes pooled over runs; runs in "
+             "parentheses).", ""]
+    for env, mix in sorted({(c["env"], c["mixture"]) for c in cells}):
+        at = {(c["checkpoint"], c["task"], c["representation"]): c for c in cells
+              if c["env"] == env and c["mixture"] == mix}
+        lines += [f"### {env} ({mix})", "", "| checkpoint | task | " + " | ".join(reps) + " |",
+                  "| ---: | --- |" + " ---: |" * len(reps)]
+        for cp, task in sorted({(k[0], k[1]) for k in at}):
+            vals = [at.get((cp, task, r)) for r in reps]
+            lines.append(f"| {cp} | {task} | " + " | ".join(
+                f"{v['mean_diff']:+.0f} ({v['runs']})" if v else "" for v in vals) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def budget_rule(rows, *, reference="raw", privileged=("oracle",), min_runs=3):
     """The budgets the curves support, per (env, mixture), as the board issue defines them.
 
@@ -630,7 +668,12 @@ def budget_rule(rows, *, reference="raw", privileged=("oracle",), min_runs=3):
             half = float(np.std(d, ddof=1) / np.sqrt(d.size)) * 1.96
             gap, lo, _ = _welch(d, ref)
             ok = (m - half > 0) and lo > 0
-            return ok, f"{rep} {m:+.0f} (vs {reference} {gap:+.0f}, Welch low {lo:+.0f})"
+            # reported beside the rule: the same comparison with training runs as the unit (each
+            # run's mean over the same task x seed cells, so task differences cancel)
+            rl = _run_means(reps, rep, c), _run_means(reps, reference, c)
+            runs_txt = (f"; per run: Welch low {_welch(*rl)[1]:+.0f}, n = {rl[0].size} vs {rl[1].size}"
+                        if min(rl[0].size, rl[1].size) > 1 else "")
+            return ok, f"{rep} {m:+.0f} (vs {reference} {gap:+.0f}, Welch low {lo:+.0f}{runs_txt})"
 
         candidates = [rep for rep in reps if rep != reference and rep not in privileged]
         for c in cps:
@@ -719,5 +762,5 @@ def collect(out):
     for env in sorted({r["env"] for r in summary}):
         _plot(summary, env, os.path.join(out, f"curve_{env}.png"))
     checkpoint.atomic_write(os.path.join(out, "BUDGETS.md"),
-                            _budgets_md(budget_rule(rows)) + "\n" + _costs_md(summary))
+                            _budgets_md(budget_rule(rows)) + "\n" + _per_task_md(rows) + "\n" + _costs_md(summary))
     return summary
