@@ -67,10 +67,10 @@ def _policy(agent):
 
 def test_a_run_resumed_or_extended_from_a_state_trains_as_the_run_never_stopped():
     (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [600])
-    long, short = _tiny(spec, 1500), _tiny(spec, 600)
+    long, short = _tiny(spec, 2000), _tiny(spec, 600)
     assert core.training_lineage(long) == core.training_lineage(short)
     seen_full = []
-    full, info_full, _ = core.train_residual(long, checkpoints=[600, 1500],
+    full, info_full, _ = core.train_residual(long, checkpoints=[600, 2000],
                                              on_checkpoint=lambda a, s, e: seen_full.append((s, _policy(a))))
 
     # the 600-step run, its state pickled as a worker process would write it
@@ -83,23 +83,25 @@ def test_a_run_resumed_or_extended_from_a_state_trains_as_the_run_never_stopped(
     replay = last["agent"]["replay"]
     assert replay.capacity == 400 and replay.added == last["steps"] > 400 and len(replay) == 400
 
-    # extended to 1500 steps from it: only the new checkpoint is evaluated, training goes on
+    # extended to 2000 steps from it: only the new checkpoint is evaluated, training goes on
     seen = []
-    ext, info_ext, _ = core.train_residual(long, checkpoints=[600, 1500], resume=last,
+    ext, info_ext, _ = core.train_residual(long, checkpoints=[600, 2000], resume=last,
                                            on_checkpoint=lambda a, s, e: seen.append((s, _policy(a))))
-    assert seen == seen_full[1:]
+    assert seen == seen_full[1:] and seen[-1][0] > last["steps"]     # it trained on after the state
     assert _policy(ext) == _policy(full)
     assert info_ext["train_steps"] == info_full["train_steps"]
     assert info_ext["train_episodes"] == info_full["train_episodes"]
 
-    other = _tiny(curves.curve_specs(["hopper"], ["raw"], [1], [600])[0], 1500)
+    other = _tiny(curves.curve_specs(["hopper"], ["raw"], [1], [600])[0], 2000)
     with pytest.raises(ValueError, match="another training lineage"):
         core.train_residual(other, resume=last)
+    with pytest.raises(ValueError, match=r"taken after checkpoints \[600\]; this run's checkpoints \[300, 1000\]"):
+        core.train_residual(long, checkpoints=[300, 1000], on_checkpoint=lambda *a: None, resume=last)
 
 
 def _tiny_curve(checkpoints):
     (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], checkpoints, eval_episodes=1)
-    spec = _tiny(spec, checkpoints[-1])
+    spec = _tiny(dict(spec, eval_tasks=["hopper/mismatch-v2"]), checkpoints[-1])   # one eval episode
     spec["run_key"] = curves.run_key(spec)
     return spec
 
@@ -115,11 +117,11 @@ def test_curve_runs_continue_from_their_state_when_interrupted_or_extended(tmp_p
     import json
     import os
 
-    fresh = _tiny_curve([300, 700])
+    fresh = _tiny_curve([300, 1500])
     curves.run_curves([fresh], str(tmp_path / "fresh"), log=lambda m: None)
     want = _episodes(tmp_path / "fresh", fresh["run_key"])
 
-    # extended: a finished 300-step run is taken over by the 300/700 run, which trains only the rest
+    # extended: a finished 300-step run is taken over by the 300/1500 run, which trains only the rest
     out, logs = str(tmp_path / "ext"), []
     short = _tiny_curve([300])
     curves.run_curves([short], out, log=logs.append)
@@ -134,8 +136,9 @@ def test_curve_runs_continue_from_their_state_when_interrupted_or_extended(tmp_p
     assert not os.path.exists(f"{out}/policies/{short['run_key']}")
     status = json.load(open(f"{out}/runs/{fresh['run_key']}.json"))
     assert status["complete"] and status["extended_from"] == short["run_key"]
+    assert status["steps"]["1500"] > status["steps"]["300"]         # it trained on after the state
     assert _episodes(out, fresh["run_key"]) == want
-    assert [(s["checkpoint"], s["runs"]) for s in curves.collect(out)] == [(300, 1), (700, 1)]
+    assert [(s["checkpoint"], s["runs"]) for s in curves.collect(out)] == [(300, 1), (1500, 1)]
     assert curves.verify_curves(out, log=lambda m: None)["checkpoints"] == 2
 
     # interrupted after its first checkpoint: the rerun continues from its own state

@@ -346,11 +346,13 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
     Training states (to continue a run in another process): ``on_state(state)``
     is called after each checkpoint's ``on_checkpoint`` with a picklable dict:
     ``steps``, ``episodes``, the agent's state (``SACAgent.save_state``), the
-    env's generators and the run's :func:`training_lineage`. ``resume=state``
-    continues from it bit for bit -- an interrupted run, or one extended to more
-    steps or checkpoints: ``state["lineage"]`` must be this spec's, and
-    checkpoints at or before ``state["steps"]`` are taken as done (no
-    ``on_checkpoint``).
+    env's generators, the checkpoints evaluated so far and the run's
+    :func:`training_lineage`. ``resume=state`` continues from it bit for bit --
+    an interrupted run, or one extended to more steps or checkpoints:
+    ``state["lineage"]`` must be this spec's and the checkpoints must begin with
+    the state's ``checkpoints_done`` (those get no ``on_checkpoint`` again; a new
+    one the state's steps already passed is evaluated right there, where an
+    unbroken run pauses for it too).
 
     Returns ``(agent, info, train_env)``; ``info`` holds the training steps,
     episodes, wall time and last returns (from the start of the run, resumed
@@ -384,25 +386,30 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
     agent = SACAgent(env_spec, config, seed=int(spec["seed"]), encoder=encoder)
     t0 = time.time()
     loop = EnvironmentLoop(train_env, agent, logger=log)
-    results, wall0 = [], 0.0
+    results, wall0, done = [], 0.0, []
     if resume is not None:
+        done = [int(c) for c in resume["checkpoints_done"]]
+        if cps[:len(done)] != done:
+            raise ValueError(f"resume: the state was taken after checkpoints {done}; this run's checkpoints "
+                             f"{cps} must begin with them")
         agent.load_state(resume["agent"])
         train_env.set_rng_state(resume["env"])
         loop.resume_at(resume["steps"], resume["episodes"])
         results, wall0 = list(resume["results"]), float(resume["train_wall_s"])
         train_env.carry_privileged_used(resume["privileged_used"])
     for target in sorted(set(cps) | {steps}):
-        if target <= loop.steps and resume is not None:
-            continue                        # done before the state was taken
+        if target in done:
+            continue                        # evaluated before the state was taken
         if target > loop.steps:             # run(num_steps) stops at the first episode boundary >= target
             results += loop.run(num_steps=target - loop.steps)
-        if target in cps:
+        if target in cps:                   # (a target already passed pauses here, as it would have)
             on_checkpoint(agent, loop.steps, train_env)
+            done.append(target)
             if on_state is not None:
                 on_state({"format": TRAINING_STATE_FORMAT, "lineage": lineage, "steps": loop.steps,
-                          "episodes": loop.episodes, "results": list(results), "agent": agent.save_state(),
-                          "env": train_env.rng_state(), "privileged_used": train_env.privileged_used,
-                          "train_wall_s": wall0 + time.time() - t0})
+                          "episodes": loop.episodes, "checkpoints_done": list(done), "results": list(results),
+                          "agent": agent.save_state(), "env": train_env.rng_state(),
+                          "privileged_used": train_env.privileged_used, "train_wall_s": wall0 + time.time() - t0})
     info = {"train_steps": sum(r["episode_length"] for r in results), "train_episodes": len(results),
             "train_wall_s": wall0 + time.time() - t0,
             "train_return_last": float(np.mean([r["episode_return"] for r in results[-5:]]))}

@@ -338,7 +338,8 @@ def run_curve(spec, out, log=print):
         _write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
         _write_json(os.path.join(out, "runs", f"{key}.json"), status)
         d = np.array([float(r["diff"]) for r in rows if r["checkpoint"] == cp])
-        log(f"[curves] {label} @ {cp} ({steps} steps): diff {d.mean():+.1f} ± {d.std(ddof=1):.1f} "
+        sd = d.std(ddof=1) if d.size > 1 else float("nan")
+        log(f"[curves] {label} @ {cp} ({steps} steps): diff {d.mean():+.1f} ± {sd:.1f} "
             f"(n={d.size}) train {status['train_wall_s'][str(cp)]:.0f}s eval {time.time() - te:.0f}s")
 
     def on_state(state):
