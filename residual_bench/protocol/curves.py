@@ -296,6 +296,7 @@ def run_curve(spec, out, log=print):
     if cont is not None:
         source, st, kept, old_rows, saved = cont
         resume, wall0 = saved["state"], saved["train_wall_s"]
+        resume.setdefault("checkpoints_done", list(kept))   # states written before it was recorded
         rows = [dict(r, run_key=key) for r in old_rows]
         for field in ("steps", "train_wall_s", "eval_wall_s", "policy_sha256"):
             status[field] = {str(cp): st[field][str(cp)] for cp in kept}
