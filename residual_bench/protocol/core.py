@@ -396,7 +396,7 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
         train_env.set_rng_state(resume["env"])
         loop.resume_at(resume["steps"], resume["episodes"])
         results, wall0 = list(resume["results"]), float(resume["train_wall_s"])
-        train_env.carry_privileged_used(resume["privileged_used"])
+        train_env.carry_privileged_used(resume.get("privileged_used", False))
     for target in sorted(set(cps) | {steps}):
         if target in done:
             continue                        # evaluated before the state was taken
