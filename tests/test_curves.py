@@ -219,3 +219,26 @@ def test_collect_never_pools_two_recipes_of_one_representation(tmp_path):
         curves._write_csv(os.path.join(out, "runs", f"{key}.csv"), curves.EPISODE_COLUMNS, [])
     with pytest.raises(ValueError, match="different hyperparameters would be pooled.*own --out folder"):
         curves.collect(str(out))
+
+
+def test_collect_counts_one_training_once_when_a_longer_rerun_of_it_is_there(tmp_path):
+    # a 100k run and a 200k rerun of the same seed (no training state, so the rerun trained from zero):
+    # both trained the same first 100k steps; only the longer one counts
+    short, = curves.curve_specs(["hopper"], ["raw"], [0], [25000, 100000], eval_episodes=1)
+    long, = curves.curve_specs(["hopper"], ["raw"], [0], [25000, 100000, 200000], eval_episodes=1)
+    other, = curves.curve_specs(["hopper"], ["raw"], [1], [25000, 100000], eval_episodes=1)
+    out = tmp_path / "curves"
+    (out / "runs").mkdir(parents=True)
+    for spec, diff in ((short, 1.0), (long, 1.0), (other, 3.0)):
+        cps = spec["checkpoints"]
+        status = {"spec": spec, "checkpoints_done": cps, "complete": True,
+                  "steps": {str(c): c for c in cps}, "train_wall_s": {str(c): 1.0 for c in cps}}
+        curves._write_json(str(out / "runs" / f"{spec['run_key']}.json"), status)
+        rows = [{"benchmark_version": "v2", "env": "hopper", "mixture": "train-mixed", "representation": "raw",
+                 "seed": spec["seed"], "checkpoint": c, "steps": c, "task": t, "eval_seed": 10000,
+                 "return_residual": "1.0", "return_expert": "0.0", "diff": f"{diff + i:.4f}",
+                 "run_key": spec["run_key"]} for c in cps for i, t in enumerate(spec["eval_tasks"])]
+        curves._write_csv(str(out / "runs" / f"{spec['run_key']}.csv"), curves.EPISODE_COLUMNS, rows)
+    summary = {s["checkpoint"]: s for s in curves.collect(str(out))}
+    assert summary[25000]["runs"] == 2 and summary[100000]["runs"] == 2 and summary[200000]["runs"] == 1
+    assert summary[25000]["episodes"] == 2 * len(short["eval_tasks"])

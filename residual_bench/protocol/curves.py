@@ -177,8 +177,11 @@ def _expert_returns(spec, out, log):
 
 
 def _live_statuses(out):
-    """``{key: status}`` of the runs under ``out``, less any a longer run has taken
-    over (named by its ``extended_from``) whose files were left behind."""
+    """``{key: status}`` of the runs under ``out`` that count: one per training
+    lineage (``core.training_lineage``: a run and a longer rerun of it train the
+    same steps, so pooling both would count one training twice) -- the one with
+    the most checkpoints done -- and none a longer run has taken over (named by
+    its ``extended_from``) whose files were left behind."""
     runs_dir = os.path.join(out, "runs")
     statuses = {}
     for name in sorted(os.listdir(runs_dir)):
@@ -186,7 +189,16 @@ def _live_statuses(out):
             with open(os.path.join(runs_dir, name)) as f:
                 statuses[name[:-5]] = json.load(f)
     superseded = {st.get("extended_from") for st in statuses.values()}
-    return {k: st for k, st in statuses.items() if k not in superseded}
+    best = {}
+    for k, st in statuses.items():
+        if k in superseded:
+            continue
+        lin = json.dumps(core.training_lineage(st["spec"]), sort_keys=True)
+        rank = (len(st["checkpoints_done"]), len(st["spec"]["checkpoints"]), k)
+        if lin not in best or rank > best[lin][0]:
+            best[lin] = (rank, k)
+    keep = {k for _, k in best.values()}
+    return {k: st for k, st in statuses.items() if k in keep}
 
 
 def _status(out, key):
