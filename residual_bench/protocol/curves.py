@@ -193,8 +193,9 @@ def _live_statuses(out):
     for k, st in statuses.items():
         if k in superseded:
             continue
-        lin = json.dumps(core.training_lineage(st["spec"]), sort_keys=True)
-        rank = (len(st["checkpoints_done"]), len(st["spec"]["checkpoints"]), k)
+        spec = st["spec"]
+        lin = json.dumps(core.training_lineage(spec), sort_keys=True) if "identity" in spec else k
+        rank = (len(st.get("checkpoints_done", ())), len(spec.get("checkpoints", ())), k)
         if lin not in best or rank > best[lin][0]:
             best[lin] = (rank, k)
     keep = {k for _, k in best.values()}
