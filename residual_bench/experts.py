@@ -175,10 +175,15 @@ def selection_score(returns, lengths, rule, horizon=1000):
     first, then the mean return, so a policy that never falls beats a faster
     one that sometimes does.
     """
+    return _score(int(np.sum(np.asarray(lengths) < horizon)), float(np.mean(returns)), rule)
+
+
+def _score(falls, mean_return, rule):
+    """:func:`selection_score` from an evaluation's fall count and mean return."""
     if rule == "mean":
-        return (float(np.mean(returns)),)
+        return (mean_return,)
     if rule == "no-fall":
-        return (-int(np.sum(np.asarray(lengths) < horizon)), float(np.mean(returns)))
+        return (-falls, mean_return)
     raise ValueError(f"unknown selection rule {rule!r}; allowed: {list(SELECTION_RULES)}")
 
 
@@ -365,10 +370,8 @@ def rescore(env, run_dir, episodes=20, top=5, rule="no-fall", log=print):
         raise FileNotFoundError(f"no candidates in {d} (train-expert keeps one per evaluation)")
     with open(path) as f:
         rows = {int(r["steps"]): r for r in csv.DictReader(f)}      # the last line per step wins
-    score = lambda r: (-int(r["falls"]), float(r["mean_return"])) if rule == "no-fall" \
-        else (float(r["mean_return"]),)  # noqa: E731
     ranked = sorted((r for st, r in rows.items() if os.path.exists(os.path.join(d, f"{st}.msgpack"))),
-                    key=score, reverse=True)[:top]
+                    key=lambda r: _score(int(r["falls"]), float(r["mean_return"]), rule), reverse=True)[:top]
     with open(os.path.join(run_dir, "manifest.json")) as f:
         manifest = json.load(f)
     config = _config_from(manifest["config"])
@@ -382,27 +385,23 @@ def rescore(env, run_dir, episodes=20, top=5, rule="no-fall", log=print):
         cand = os.path.join(d, f"{steps}.msgpack")
         params = checkpoint.restore(cand, template)
         rets, lens = rollouts(env, Expert(env, params, config, manifest), seeds)
-        scored.append((selection_score(rets, lens, rule), steps, rets, lens))
+        scored.append((selection_score(rets, lens, rule), steps, rets, lens, params))
         log(f"[{env}] candidate {steps}: {rets.mean():.1f} ± {rets.std(ddof=1):.1f}, "
             f"falls {int(np.sum(lens < 1000))}/{len(lens)} on seeds {seeds[0]}..{seeds[-1]}")
-    best_score, steps, rets, lens = max(scored, key=lambda x: x[0])
-    digest = checkpoint.save(os.path.join(run_dir, "policy.msgpack"),
-                             checkpoint.restore(os.path.join(d, f"{steps}.msgpack"), template))
+    best_score, steps, rets, lens, params = max(scored, key=lambda x: x[0])
+    digest = checkpoint.save(os.path.join(run_dir, "policy.msgpack"), params)
     manifest.update({"training_steps": steps, "sha256": digest, "selection_return": float(rets.mean()),
                      "selection_seeds": [seeds[0], seeds[-1]], "selection_rule": rule,
                      "selection_score": list(best_score),
                      "rescored": [{"steps": st, "mean_return": float(x.mean()), "falls": int(np.sum(ln < 1000))}
-                                  for _, st, x, ln in scored]})
+                                  for _, st, x, ln, _ in scored]})
     checkpoint.atomic_write(os.path.join(run_dir, "manifest.json"), json.dumps(manifest, indent=2).encode())
     return manifest
 
 
 def _save_replay(out, steps, replay):
     """The replay at ``steps``, next to last.msgpack (atomic; a local file, not shipped)."""
-    tmp = os.path.join(out, REPLAY_FILE + ".tmp")
-    with open(tmp, "wb") as f:
-        pickle.dump({"steps": int(steps), "replay": replay}, f, protocol=5)
-    os.replace(tmp, os.path.join(out, REPLAY_FILE))
+    checkpoint.atomic_pickle(os.path.join(out, REPLAY_FILE), {"steps": int(steps), "replay": replay})
 
 
 def _load_replay(out, steps):

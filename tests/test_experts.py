@@ -152,6 +152,7 @@ def test_resume_restores_the_saved_replay_or_refills_for_the_asked_steps(tmp_pat
                   eval_every=150, eval_episodes=2, log=lambda s: None)
     last_eval = _steps(out, "evals.csv")[-1]
     assert (out / "replay.pkl").exists() and not (out / "replay.pkl.tmp").exists()
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".tmp-")]    # no temp file left
     lines = []
     experts.train("hopper", steps=10, seed=0, out=str(out), config=_tiny_config(),
                   eval_every=150, eval_episodes=2, log=lines.append, resume=True)

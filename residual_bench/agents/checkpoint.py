@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import pickle
 import tempfile
 
 import flax.serialization
@@ -50,6 +51,16 @@ def atomic_write(path, data):
     """
     if isinstance(data, str):
         data = data.encode("utf-8")
+    return _atomic(path, lambda f: f.write(data))
+
+
+def atomic_pickle(path, obj):
+    """Pickle ``obj`` (protocol 5) to ``path`` atomically, as :func:`atomic_write`
+    does, streaming to the temp file (no copy of a large state in memory)."""
+    return _atomic(path, lambda f: pickle.dump(obj, f, protocol=5))
+
+
+def _atomic(path, write):
     out = path
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
@@ -57,7 +68,7 @@ def atomic_write(path, data):
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-" + os.path.basename(path) + "-")
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o644)  # mkstemp makes 0600; checkpoints are shipped/shared files

@@ -326,10 +326,11 @@ def training_lineage(spec) -> dict:
     budget, not from ``train_steps``). Runs of one lineage take the same steps
     until the shorter one stops, so a state of one continues another
     (:func:`train_residual` ``resume``)."""
+    from .store import RUN_ID_FIELDS
+
     ident = dict(spec["identity"] if "identity" in spec else run_identity(spec))
     ident.pop("train_steps", None)
-    readable = {k: spec[k] for k in ("entry", "env", "mixture", "representation", "seed", "budget",
-                                     "benchmark_version") if k in spec}
+    readable = {k: spec[k] for k in RUN_ID_FIELDS if k in spec}
     return _jsonable({**readable, "identity": ident})
 
 
@@ -462,13 +463,14 @@ def _train_with_states(spec, factory):
     file is removed once the run has trained."""
     import pickle
 
+    from residual_bench.agents import checkpoint
+
     state_dir = spec.get("state_dir")
     if not state_dir:
         return train_residual(spec, factory=factory)
-    from .store import run_id_for
+    from .store import RUN_ID_FIELDS, run_id_for
 
-    rid = run_id_for(spec["entry"], spec["env"], spec["mixture"], spec["representation"], spec["seed"],
-                     spec["budget"], spec["benchmark_version"], spec.get("identity") or run_identity(spec))
+    rid = run_id_for(*(spec[k] for k in RUN_ID_FIELDS), spec.get("identity") or run_identity(spec))
     path = os.path.join(state_dir, f"{rid}.pkl")
     resume = None
     if os.path.exists(path):
@@ -481,11 +483,7 @@ def _train_with_states(spec, factory):
 
     def on_state(state):
         try:
-            os.makedirs(state_dir, exist_ok=True)
-            tmp = f"{path}.{os.getpid()}.tmp"
-            with open(tmp, "wb") as f:
-                pickle.dump(state, f, protocol=5)
-            os.replace(tmp, path)
+            checkpoint.atomic_pickle(path, state)
         except OSError:
             pass                           # a state that cannot be written only costs a restart
 

@@ -215,24 +215,28 @@ def _state_path(out, key):
 
 
 def _save_state(out, key, state, train_wall_s):
-    path = _state_path(out, key)
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "wb") as f:
-        pickle.dump({"train_wall_s": float(train_wall_s), "state": state}, f, protocol=5)
-    os.replace(tmp, path)
+    checkpoint.atomic_pickle(_state_path(out, key), {"train_wall_s": float(train_wall_s), "state": state})
+
+
+def _lock_path(out, key):
+    return os.path.join(out, "runs", f"{key}.lock")
+
+
+def _live_holder(path):
+    """The pid in lock file ``path`` if that process is alive; None when there is no
+    such file or its process is gone."""
+    try:
+        pid = int(open(path).read().strip() or 0)
+        os.kill(pid, 0)
+        return pid
+    except (ValueError, ProcessLookupError, PermissionError, FileNotFoundError):
+        return None
 
 
 def _held_by_other(out, key):
     """Whether a live process other than this one holds ``key``'s claim."""
-    try:
-        pid = int(open(os.path.join(out, "runs", f"{key}.lock")).read().strip() or 0)
-        if pid == os.getpid():
-            return False
-        os.kill(pid, 0)
-        return True
-    except (OSError, ValueError):
-        return False
+    pid = _live_holder(_lock_path(out, key))
+    return pid is not None and pid != os.getpid()
 
 
 def _continuation(spec, out):
@@ -372,22 +376,19 @@ def _claim(out, key):
     """Claim a run for this process: ``runs/<key>.lock`` holding our pid, made
     exclusively; a lock whose process is gone is taken over. Returns the lock's
     path, or None when a live process holds it."""
-    path = os.path.join(out, "runs", f"{key}.lock")
+    path = _lock_path(out, key)
     os.makedirs(os.path.dirname(path), exist_ok=True)
     for _ in range(2):
         try:
             fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
-            try:
-                pid = int(open(path).read().strip() or 0)
-                os.kill(pid, 0)
+            if _live_holder(path) is not None:
                 return None                       # held by a live process
-            except (ValueError, ProcessLookupError, PermissionError, FileNotFoundError):
-                try:
-                    os.unlink(path)               # stale: its process is gone
-                except FileNotFoundError:
-                    pass
-                continue
+            try:
+                os.unlink(path)                   # stale: its process is gone
+            except FileNotFoundError:
+                pass
+            continue
         with os.fdopen(fd, "w") as f:
             f.write(str(os.getpid()))
         return path
