@@ -4,6 +4,11 @@ Prints, per env: steps/s of the plant under ``clean`` and ``stress``, of
 Gymnasium's ``<Env>-v5`` (the reference), their ratios, and the actuator hook's
 cost (``Actuator.apply`` for ``stress``) as a fraction of one plant step.
 
+A second table splits each step (resets included) into MuJoCo's own time
+(``mj_step``, timed in a separate pass) and everything else: the stressed
+controls make the simulation itself dearer (more contacts), which no plant code
+can remove, so the "other" column is the part the plant's code decides.
+
     python benchmarks/env_speed.py [--steps 5000] [--repeats 5]
 """
 
@@ -57,6 +62,26 @@ def hook_cost(plant, actions):
     return (time.perf_counter() - t) / len(actions)
 
 
+def split_mujoco(run, *args):
+    """(MuJoCo seconds, total seconds) of one ``run(*args)``: ``mujoco.mj_step`` timed."""
+    import mujoco
+
+    inner, spent = mujoco.mj_step, [0.0]
+
+    def timed(*a, **k):
+        t = time.perf_counter()
+        inner(*a, **k)
+        spent[0] += time.perf_counter() - t
+
+    mujoco.mj_step = timed
+    try:
+        t = time.perf_counter()
+        run(*args)
+        return spent[0], time.perf_counter() - t
+    finally:
+        mujoco.mj_step = inner
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=5000)
@@ -64,6 +89,7 @@ def main():
     args = ap.parse_args()
     print(f"{'env':<9} {'gym v5 st/s':>12} {'clean st/s':>11} {'stress st/s':>12} "
           f"{'clean/gym':>10} {'stress/gym':>11} {'hook/step':>10}")
+    split = {}
     for env, gid in GYM.items():
         genv = gym.make(gid).unwrapped  # no wrappers: the bare model step as reference
         clean, stress = rb.load(f"{env}/clean"), rb.load(f"{env}/stress")
@@ -71,6 +97,8 @@ def main():
         # small actions keep episodes alive, so resets do not dominate
         actions = np.random.default_rng(0).uniform(-0.3, 0.3, (args.steps, m))
         r = {"gym": [], "clean": [], "stress": [], "hook": []}
+        split[env] = {"gym": split_mujoco(rate_gym, genv, actions), "clean": split_mujoco(rate_plant, clean, actions),
+                      "stress": split_mujoco(rate_plant, stress, actions)}
         for _ in range(args.repeats):  # interleaved, so drift in machine load hits all alike
             r["gym"].append(rate_gym(genv, actions))
             r["clean"].append(rate_plant(clean, actions))
@@ -79,6 +107,11 @@ def main():
         g, c, s = (statistics.median(r[k]) for k in ("gym", "clean", "stress"))
         hook = statistics.median(r["hook"])
         print(f"{env:<9} {g:>12.0f} {c:>11.0f} {s:>12.0f} {c / g:>10.2f} {s / g:>11.2f} {hook * s:>10.1%}")
+    print(f"\nus per step (resets included): MuJoCo mj_step / other\n{'env':<9} {'gym v5':>15} {'clean':>15} {'stress':>15}")
+    for env, parts in split.items():
+        cells = [f"{mj / args.steps * 1e6:6.0f} / {(tot - mj) / args.steps * 1e6:5.0f}"
+                 for mj, tot in (parts[k] for k in ("gym", "clean", "stress"))]
+        print(f"{env:<9} " + " ".join(f"{c:>15}" for c in cells))
 
 
 if __name__ == "__main__":

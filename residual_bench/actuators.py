@@ -237,6 +237,45 @@ def full_range_reachable(matrix, biases, reach=1.0, tol=1e-9):
     return inverse_reach(matrix, biases, reach)[0] <= 1.0 + tol
 
 
+def _uniform(u, low, high):
+    """``Generator.uniform(low, high)`` from the doubles ``u`` it would read, bit for
+    bit (numpy computes ``low + (high - low) * next_double``)."""
+    return low + (high - low) * u
+
+
+#: Largest batch of candidate redraws :func:`draw_coupled` checks at once, and the
+#: number of candidates from which the closed-form filter pays for itself.
+_MAX_DRAW_BATCH = 256
+_FILTER_FROM = 8
+
+
+def _reaches(matrices, biases, reach):
+    """:func:`inverse_reach` of each stacked ``(M, c)``, bit for bit (one stacked
+    solve: LAPACK solves each matrix as the single call does)."""
+    vertices = reach * _box_vertices(biases.shape[1])
+    try:
+        sol = np.swapaxes(np.linalg.solve(matrices, np.swapaxes(vertices[None] - biases[:, None, :], 1, 2)), 1, 2)
+    except np.linalg.LinAlgError:  # a singular one: one at a time (it gets (inf, inf))
+        return [inverse_reach(mat, c, reach) for mat, c in zip(matrices, biases)]
+    return list(zip(np.max(np.abs(sol), axis=(1, 2)), np.max(np.abs(sol - vertices), axis=(1, 2))))
+
+
+def _may_reach(matrices, biases, reach, max_correction):
+    """Which stacked ``(M, c)`` may pass :func:`inverse_reach`'s check: its two maxima
+    in closed form (``u*`` is affine in ``b``, so over the box's vertices
+    ``max_i |u*_i| = reach sum_j |inv_ij| + |(inv c)_i|``, and the same with
+    ``inv - I`` for ``u* - b``), with slack 1e-6: far above the check's 1e-9 and the
+    rounding between the two forms, so no draw the exact check accepts is dropped."""
+    try:
+        inv = np.linalg.inv(matrices)
+    except np.linalg.LinAlgError:
+        return np.ones(len(matrices), dtype=bool)
+    shift = np.abs(np.einsum("kij,kj->ki", inv, biases))
+    command = np.max(reach * np.abs(inv).sum(axis=2) + shift, axis=1)
+    correction = np.max(reach * np.abs(inv - np.eye(inv.shape[1])).sum(axis=2) + shift, axis=1)
+    return (command <= 1.0 + 1e-6) & (correction <= max_correction + 1e-6)
+
+
 def draw_coupled(rng, m, gain_low, gain_high, bias, coupling, min_effect, reach, max_correction, where=""):
     """One coupled mismatch draw ``(M, c)`` (see the module docstring).
 
@@ -244,18 +283,38 @@ def draw_coupled(rng, m, gain_low, gain_high, bias, coupling, min_effect, reach,
     ``|b| <= reach``, the exact inverse is a valid command within
     ``max_correction`` of ``b`` (:func:`inverse_reach`). Uses one draw of
     ``rng`` (the seed of the redraws' own generator).
+
+    The redraws are checked in batches of 1, 2, 4, ... candidates (one array of
+    doubles and one stacked solve per batch; larger batches first drop, in closed
+    form, the candidates that cannot pass): some tables accept the first draw,
+    walker2d's v2 mismatch about one in 1500. Candidate ``i`` reads the doubles
+    the ``i``-th attempt of a one-at-a-time loop reads (``M``'s diagonal, its
+    off-diagonal entries in row order, then ``c``, each ``Generator.uniform``),
+    and the first that passes wins, so the draw is that loop's, bit for bit.
+    Doubles drawn past it are never used: the generator is private to this call.
     """
     sub = np.random.default_rng(int(rng.integers(0, 2**63)))
-    off = ~np.eye(m, dtype=bool)
-    for _ in range(MAX_REDRAWS):
-        matrix = np.diag(sub.uniform(gain_low, gain_high, size=m))
-        matrix[off] = sub.uniform(-coupling, coupling, size=m * (m - 1))
-        biases = sub.uniform(-bias, bias, size=m)
-        if mismatch_effect(matrix, biases) < min_effect:
+    diag, off = np.eye(m, dtype=bool), ~np.eye(m, dtype=bool)
+    n_off = m * (m - 1)
+    tried, batch = 0, 1
+    while tried < MAX_REDRAWS:
+        b = min(batch, MAX_REDRAWS - tried)
+        tried += b
+        batch = min(2 * batch, _MAX_DRAW_BATCH)
+        u = sub.random((b, m + n_off + m))
+        matrices = np.zeros((b, m, m))
+        matrices[:, diag] = _uniform(u[:, :m], gain_low, gain_high)
+        matrices[:, off] = _uniform(u[:, m:m + n_off], -coupling, coupling)
+        biases = _uniform(u[:, m + n_off:], -bias, bias)
+        effect = np.mean(np.abs(matrices - np.eye(m)).sum(axis=2) + np.abs(biases), axis=1)  # mismatch_effect
+        cand = np.flatnonzero(effect >= min_effect)
+        if cand.size >= _FILTER_FROM:
+            cand = cand[_may_reach(matrices[cand], biases[cand], reach, max_correction)]
+        if cand.size == 0:
             continue
-        command, correction = inverse_reach(matrix, biases, reach)
-        if command <= 1.0 + 1e-9 and correction <= max_correction + 1e-9:
-            return matrix, biases
+        for i, (command, correction) in zip(cand, _reaches(matrices[cand], biases[cand], reach)):
+            if command <= 1.0 + 1e-9 and correction <= max_correction + 1e-9:
+                return matrices[i].copy(), biases[i].copy()
     raise ValueError(
         f"mismatch{where}: no draw in {MAX_REDRAWS} on {m} actuators (gains U[{gain_low}, {gain_high}], "
         f"coupling {coupling}, bias {bias}) met min_effect = {min_effect} with every target |b| <= "
@@ -381,7 +440,8 @@ class Actuator:
         if lam != self._lam_cached:
             self._set_severity(lam)
         a = self._apply(u, lam)
-        np.clip(a, low, high, out=a)
+        np.maximum(a, low, out=a)  # np.clip(a, low, high), value for value, minus its dispatch
+        np.minimum(a, high, out=a)
         self._prev_applied = a
         self._t += 1
         return a
@@ -417,7 +477,9 @@ class Actuator:
             if f == 0.0:
                 return x
             x *= 1.0 - f
-            x += f * self._past(k + 1)
+            t = self._t - k - 1
+            # u_{t-k-1}, read in place (zero before the first command: + 0.0 still turns -0.0 into 0.0)
+            x += f * self._history[t % self._hist_size] if t >= 0 else 0.0
             return x
         d = self._d
         if d == 0:

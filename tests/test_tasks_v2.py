@@ -172,6 +172,49 @@ def test_redraws_do_not_shift_the_episode_stream():
     assert r1.random() == r2.random()
 
 
+def _draw_one_at_a_time(rng, m, gain_low, gain_high, bias, coupling, min_effect, reach, max_correction):
+    """The coupled draw as the module docstring states it: one candidate at a time."""
+    sub = np.random.default_rng(int(rng.integers(0, 2**63)))
+    off = ~np.eye(m, dtype=bool)
+    for _ in range(actuators.MAX_REDRAWS):
+        matrix = np.diag(sub.uniform(gain_low, gain_high, size=m))
+        matrix[off] = sub.uniform(-coupling, coupling, size=m * (m - 1))
+        biases = sub.uniform(-bias, bias, size=m)
+        if actuators.mismatch_effect(matrix, biases) < min_effect:
+            continue
+        command, correction = actuators.inverse_reach(matrix, biases, reach)
+        if command <= 1.0 + 1e-9 and correction <= max_correction + 1e-9:
+            return matrix, biases
+    raise AssertionError("no draw")
+
+
+@pytest.mark.parametrize("task", [f"{e}/{t}-v2" for e in ENVS for t in ("mismatch", "stress")])
+def test_batched_coupled_draw_is_the_one_at_a_time_draw_bit_for_bit(task):
+    """draw_coupled checks candidates in batches (walker2d's mismatch accepts about one
+    in 1500); the draw must be exactly the literal loop's, or every v2 episode changes."""
+    t = table(task)
+    m = rb.load(task).num_actuators
+    keys = ("gain_low", "gain_high", "bias", "coupling", "min_effect", "reach", "max_correction")
+    for seed in range(12 if task.startswith("walker2d/mismatch") else 40):
+        want = _draw_one_at_a_time(np.random.default_rng(seed), m, *(t[k] for k in keys))
+        got = actuators.draw_coupled(np.random.default_rng(seed), m, *(t[k] for k in keys))
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]), seed
+
+
+def test_batched_reach_checks_handle_a_singular_candidate():
+    mats = np.stack([np.diag([1.5, 1.0]), np.zeros((2, 2)), np.diag([1.1, 0.9])])
+    biases = np.array([[0.25, 0.0], [0.0, 0.0], [0.1, -0.1]])
+    got = actuators._reaches(mats, biases, 0.8)
+    assert got[1] == (math.inf, math.inf)
+    for i in (0, 2):
+        assert tuple(got[i]) == actuators.inverse_reach(mats[i], biases[i], 0.8)
+    assert actuators._may_reach(mats, biases, 0.8, 0.3).all()  # singular stack: nothing dropped unchecked
+    ok = actuators._may_reach(mats[[0, 2]], biases[[0, 2]], 0.8, 0.3)
+    exact = [c <= 1 + 1e-9 and k <= 0.3 + 1e-9 for c, k in (actuators.inverse_reach(mats[i], biases[i], 0.8)
+                                                           for i in (0, 2))]
+    assert all(o or not e for o, e in zip(ok, exact))  # the filter never drops a draw the check keeps
+
+
 def test_impossible_coupled_parameters_are_refused_clearly(monkeypatch):
     monkeypatch.setattr(actuators, "MAX_REDRAWS", 50)
     params = dict(table("hopper/mismatch-v2"), gain_low=0.5, gain_high=0.6, reach=1.0)

@@ -7,7 +7,7 @@ uniform for qpos and Gaussian for qvel, as in Gymnasium.
 
 import numpy as np
 
-from residual_bench.envs.base import LocomotionTask
+from residual_bench.envs.base import LocomotionTask, clip, sum_of_squares
 
 
 class AntTask(LocomotionTask):
@@ -27,7 +27,7 @@ class AntTask(LocomotionTask):
         return qpos, qvel
 
     def _contact_forces(self, physics):
-        return np.clip(physics.data.cfrc_ext, -1.0, 1.0)
+        return clip(physics.data.cfrc_ext, -1.0, 1.0)
 
     def observation_parts(self, physics):
         d = physics.data
@@ -43,4 +43,4 @@ class AntTask(LocomotionTask):
         return float(physics.data.xpos[self.MAIN_BODY, 0])
 
     def extra_cost(self, physics):
-        return self.CONTACT_COST * float(np.sum(np.square(self._contact_forces(physics))))
+        return self.CONTACT_COST * sum_of_squares(self._contact_forces(physics))

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 import os
 from collections.abc import Mapping
 
@@ -46,6 +47,17 @@ def gymnasium_asset(name):
     if not os.path.exists(path):
         raise FileNotFoundError(f"gymnasium does not ship {name!r} (looked for {path})")
     return path
+
+
+def clip(x, low, high):
+    """``np.clip(x, low, high)``, value for value (NaN stays NaN), without its
+    Python-level dispatch: two ufunc calls. The plants call it every step."""
+    return np.minimum(np.maximum(x, low), high)
+
+
+def sum_of_squares(x):
+    """``float(np.sum(np.square(x)))``, bit for bit (the same pairwise reduction)."""
+    return float(np.add.reduce(np.multiply(x, x), axis=None))
 
 
 # ----------------------------------------------------------------------------
@@ -232,6 +244,7 @@ class LocomotionTask(control.Task):
             self.init_qvel = physics.data.qvel.copy()
             self._ctrl_low = physics.model.actuator_ctrlrange[:, 0].copy()
             self._ctrl_high = physics.model.actuator_ctrlrange[:, 1].copy()
+            self._dt = physics.model.opt.timestep * self.FRAME_SKIP  # a model constant: read once
         qpos, qvel = self.reset_state(self._init_rng)
         physics.data.qpos[:] = qpos
         physics.data.qvel[:] = qvel
@@ -267,7 +280,8 @@ class LocomotionTask(control.Task):
         m = self._ctrl_low.size
         if u.shape != (m,):
             raise ValueError(f"{self.NAME}: action has shape {u.shape}, expected ({m},)")
-        if not np.isfinite(u).all():
+        # one reduction decides for finite commands; the elementwise check only when it is not
+        if not math.isfinite(float(np.add.reduce(u))) and not np.isfinite(u).all():
             raise ValueError(f"{self.NAME}: action has non-finite entries: {u.tolist()}")
         self._last_u = u
         self._lam = self._schedules[self._active](self._t)
@@ -284,11 +298,10 @@ class LocomotionTask(control.Task):
 
     def get_reward(self, physics):
         x_after = self.forward_position(physics)
-        dt = physics.model.opt.timestep * self.FRAME_SKIP
-        forward = (x_after - self._x_before) / dt
+        forward = (x_after - self._x_before) / self._dt
         u = self._last_u
         healthy = self.HEALTHY_REWARD if self._healthy else 0.0
-        return forward + healthy - self.CTRL_COST * float(np.sum(np.square(u))) - self.extra_cost(physics)
+        return forward + healthy - self.CTRL_COST * sum_of_squares(u) - self.extra_cost(physics)
 
     def get_termination(self, physics):
         if not self._healthy:

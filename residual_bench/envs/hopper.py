@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from residual_bench.envs.base import LocomotionTask
+from residual_bench.envs.base import LocomotionTask, clip
 
 
 class HopperTask(LocomotionTask):
@@ -14,10 +14,12 @@ class HopperTask(LocomotionTask):
 
     def observation_parts(self, physics):
         d = physics.data
-        return [("qpos", 1, d.qpos[1:]), ("qvel", 0, np.clip(d.qvel, -10.0, 10.0))]
+        return [("qpos", 1, d.qpos[1:]), ("qvel", 0, clip(d.qvel, -10.0, 10.0))]
 
     def is_healthy(self, physics):
         d = physics.data
         z, angle = d.qpos[1], d.qpos[2]
-        state = np.concatenate((d.qpos[2:], d.qvel))
-        return bool(np.all((-100.0 < state) & (state < 100.0)) and z > 0.7 and -0.2 < angle < 0.2)
+        if not (z > 0.7 and -0.2 < angle < 0.2):
+            return False
+        # every |state| < 100, NaN failing (Gymnasium: all(-100 < s < 100) on qpos[2:], qvel)
+        return bool(np.abs(d.qpos[2:]).max() < 100.0 and np.abs(d.qvel).max() < 100.0)

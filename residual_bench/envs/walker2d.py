@@ -1,8 +1,6 @@
 """Walker2d: Gymnasium ``Walker2d-v5`` (default arguments) on dm_control."""
 
-import numpy as np
-
-from residual_bench.envs.base import LocomotionTask
+from residual_bench.envs.base import LocomotionTask, clip
 
 
 class Walker2dTask(LocomotionTask):
@@ -14,7 +12,7 @@ class Walker2dTask(LocomotionTask):
 
     def observation_parts(self, physics):
         d = physics.data
-        return [("qpos", 1, d.qpos[1:]), ("qvel", 0, np.clip(d.qvel, -10.0, 10.0))]
+        return [("qpos", 1, d.qpos[1:]), ("qvel", 0, clip(d.qvel, -10.0, 10.0))]
 
     def is_healthy(self, physics):
         z, angle = physics.data.qpos[1], physics.data.qpos[2]
