@@ -208,6 +208,23 @@ def test_a_run_claimed_by_a_live_process_is_left_to_it(tmp_path):
     assert curves._claim(out, spec["run_key"]) == lock and open(lock).read() == str(os.getpid())
 
 
+def test_a_lock_without_a_pid_is_stale_once_its_writer_had_time(tmp_path):
+    """A process that died between creating its lock and writing its pid leaves an
+    empty file: fresh, it may be a claim being made now; old, it is taken over."""
+    import os
+
+    out = str(tmp_path / "c")
+    os.makedirs(os.path.join(out, "runs"))
+    lock = curves._lock_path(out, "k")
+    open(lock, "w").close()
+    assert curves._live_holder(lock) == -1 and curves._held_by_other(out, "k")
+    assert curves._claim(out, "k") is None
+    old = os.path.getmtime(lock) - curves.EMPTY_LOCK_GRACE_S - 1
+    os.utime(lock, (old, old))
+    assert curves._live_holder(lock) is None and not curves._held_by_other(out, "k")
+    assert curves._claim(out, "k") == lock and open(lock).read() == str(os.getpid())
+
+
 def test_collect_never_pools_two_recipes_of_one_representation(tmp_path):
     import os
 

@@ -222,14 +222,25 @@ def _lock_path(out, key):
     return os.path.join(out, "runs", f"{key}.lock")
 
 
+#: Seconds after which a lock file without a pid (its writer died between creating it
+#: and writing the pid) counts as stale; a younger one may be a claim being made now.
+EMPTY_LOCK_GRACE_S = 10.0
+
+
 def _live_holder(path):
     """The pid in lock file ``path`` if that process is alive; None when there is no
-    such file or its process is gone."""
+    such file or its process is gone. A file with no valid pid is held (as pid -1)
+    for ``EMPTY_LOCK_GRACE_S`` after it was made, then stale."""
     try:
-        pid = int(open(path).read().strip() or 0)
+        text = open(path).read().strip()
+        pid = int(text) if text.isdigit() else 0
+        if pid <= 0:   # never os.kill(0, 0): that signals our own process group and always succeeds
+            return -1 if time.time() - os.path.getmtime(path) < EMPTY_LOCK_GRACE_S else None
         os.kill(pid, 0)
         return pid
-    except (ValueError, ProcessLookupError, PermissionError, FileNotFoundError):
+    except PermissionError:   # alive, another user's
+        return pid
+    except (ProcessLookupError, FileNotFoundError):
         return None
 
 
