@@ -33,7 +33,8 @@ def _cmd_train_expert(args):
 
     best = experts.train(args.env, steps=args.steps, seed=args.seed, out=args.out,
                          eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                         resume=args.resume, select=args.select, refill=args.refill)
+                         resume=args.resume, select=args.select, refill=args.refill,
+                         height_cap=args.height_cap)
     print(f"best evaluation: {best}")
     return 0
 
@@ -213,6 +214,9 @@ def build_parser():
     t.add_argument("--refill", type=int, default=None,
                    help="on --resume without a saved replay: steps to act before updates resume "
                         "(default: the config's min_replay_size, 10000)")
+    t.add_argument("--height-cap", type=float, default=None,
+                   help="training only: end an episode as a fall once the torso is above this height "
+                        "(a margin below the healthy bound, e.g. 0.95 for ant, whose falls are jumps past 1.0)")
     t.set_defaults(func=_cmd_train_expert)
     from residual_bench.protocol.api import BASELINE_DEFAULT
     b = sub.add_parser("baselines", help="train + evaluate the built-in baselines, write entries and the board")

@@ -20,6 +20,7 @@ import os
 import pickle
 import time
 
+import dm_env
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -46,6 +47,33 @@ def _clean_plant(env, seed=0):
 def _dims(env):
     p = _clean_plant(env)
     return p.observation_spec()["observation"].shape[0], p.num_actuators
+
+
+#: The qpos entry holding each env's torso height (what its healthy rule bounds).
+HEIGHT_QPOS = {"hopper": 1, "walker2d": 1, "ant": 2}
+
+
+class _HeightCap:
+    """The clean plant for training, ending an episode (discount 0, like a fall) once
+    the torso rises above ``cap``: a margin below the healthy rule's upper bound
+    (ant: z <= 1.0), so that the learned gait keeps away from it. Only the
+    training plant has it; every evaluation, selection and check uses the clean
+    plant itself."""
+
+    def __init__(self, plant, env, cap):
+        self._plant, self._index, self._cap = plant, HEIGHT_QPOS[env], float(cap)
+
+    def reset(self):
+        return self._plant.reset()
+
+    def step(self, action):
+        ts = self._plant.step(action)
+        if not ts.last() and self._plant.physics.data.qpos[self._index] > self._cap:
+            return ts._replace(step_type=dm_env.StepType.LAST, discount=0.0)
+        return ts
+
+    def __getattr__(self, name):     # specs, physics, ... are the plant's
+        return getattr(self._plant, name)
 
 
 class Expert:
@@ -188,7 +216,7 @@ def _score(falls, mean_return, rule):
 
 
 def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_every=25_000,
-          eval_episodes=5, log=print, resume=False, select="mean", refill=None):
+          eval_episodes=5, log=print, resume=False, select="mean", refill=None, height_cap=None):
     """Train an expert with SAC on ``<env>/clean``; checkpoint the best as it goes.
 
     Writes into ``out``: ``log.csv`` (episode returns), ``evals.csv``,
@@ -211,6 +239,11 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
     When resuming under another rule or evaluation seeds than the stored best
     was selected with, the stored best is re-evaluated under the current ones
     first, so the comparison is like with like.
+
+    ``height_cap`` (training only) ends a training episode as a fall once the
+    torso is higher than that (see ``_HeightCap``): ant's falls are jumps past the
+    healthy bound z = 1.0, so a cap of 0.95 teaches it a margin. Evaluations use
+    the clean plant. The manifest records the cap.
     """
     from residual_bench.agents import EnvironmentLoop, make_environment_spec
     from residual_bench.agents.sac import SACAgent
@@ -221,6 +254,9 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
         raise ValueError(f"unknown selection rule {select!r}; allowed: {list(SELECTION_RULES)}")
     if refill is not None and (isinstance(refill, bool) or not isinstance(refill, int) or refill < 1):
         raise ValueError(f"refill must be a positive int (steps), got {refill!r}")
+    if height_cap is not None and (isinstance(height_cap, bool) or not isinstance(height_cap, (int, float))
+                                   or not height_cap > 0):
+        raise ValueError(f"height_cap must be a positive number (torso height), got {height_cap!r}")
     config = config or SACConfig()
     os.makedirs(out, exist_ok=True)
     eval_seeds = range(1000, 1000 + eval_episodes)
@@ -267,6 +303,9 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
             config = dataclasses.replace(config, min_replay_size=refill)
     plant = _clean_plant(env, seed)
     agent = SACAgent(make_environment_spec(plant), config, seed=seed)
+    if height_cap is not None:
+        plant = _HeightCap(plant, env, height_cap)
+        log(f"[{env}] training episodes end once the torso is above {float(height_cap)}")
     if resume:
         agent.learner.restore(checkpoint.restore(os.path.join(out, "last.msgpack"), agent.learner.state))
         agent.actor.update()
@@ -314,6 +353,8 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
                             "selection_seeds": [eval_seeds[0], eval_seeds[-1]],
                             "selection_rule": select, "selection_score": list(score),
                             "algorithm": "SAC (residual_bench.agents.sac)"}
+                if height_cap is not None:
+                    manifest["training_height_cap"] = float(height_cap)
                 checkpoint.atomic_write(os.path.join(out, "manifest.json"),
                                         json.dumps(manifest, indent=2).encode())
             checkpoint.save(os.path.join(out, "last.msgpack"), agent.learner.state)

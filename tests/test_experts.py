@@ -120,6 +120,31 @@ def test_train_writes_a_loadable_expert_and_resume_continues_at_the_checkpoint(t
         experts.train("hopper", steps=10, out=str(out), select="best")
 
 
+def test_height_cap_ends_training_episodes_only(tmp_path):
+    """hopper starts with its torso at z = 1.25: under a cap of 1.0 every training
+    episode ends at its first step, as a fall; the evaluations, on the clean plant,
+    run on past it."""
+    import csv
+
+    out = tmp_path / "run"
+    experts.train("hopper", steps=300, seed=0, out=str(out), config=_tiny_config(), eval_every=150,
+                  eval_episodes=2, log=lambda s: None, height_cap=1.0)
+    with open(out / "log.csv") as f:
+        lengths = [int(r["length"]) for r in csv.DictReader(f)]
+    assert lengths and set(lengths) == {1}
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["training_height_cap"] == 1.0
+    rets, lens = experts.rollouts("hopper", experts.load_from(out, "hopper"), seeds=range(2))
+    assert np.all(lens > 1)
+    plant = experts._HeightCap(experts._clean_plant("hopper"), "hopper", 1.0)
+    plant.reset()
+    ts = plant.step(np.zeros(3))
+    assert ts.last() and ts.discount == 0.0 and plant.observation_spec()["observation"].shape == (11,)
+    for bad in (0, -1.0, True, "0.9"):
+        with pytest.raises(ValueError, match=f"height_cap must be a positive number.*{bad!r}"):
+            experts.train("hopper", steps=10, out=str(out), height_cap=bad)
+
+
 def test_every_evaluated_policy_is_kept_and_rescoring_makes_the_best_on_new_seeds_the_policy(tmp_path):
     out = tmp_path / "run"
     experts.train("hopper", steps=450, seed=0, out=str(out), config=_tiny_config(),
