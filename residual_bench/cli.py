@@ -103,6 +103,8 @@ def _cmd_submit(args):
 
 
 def _cmd_rescore_expert(args):
+    from residual_bench import experts
+
     man = experts.rescore(args.env, args.run_dir or f"runs/experts/{args.env}", episodes=args.episodes,
                           top=args.top, rule=args.select)
     print(f"[{args.env}] policy.msgpack is now the candidate at {man['training_steps']} steps: "

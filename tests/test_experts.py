@@ -169,6 +169,11 @@ def test_every_evaluated_policy_is_kept_and_rescoring_makes_the_best_on_new_seed
         experts.rescore("hopper", str(out), top=0)
     with pytest.raises(FileNotFoundError, match="no candidates"):
         experts.rescore("hopper", str(tmp_path / "nothing"))
+    # the command line runs the same (it once failed on a missing import)
+    from residual_bench.cli import main
+
+    assert main(["rescore-expert", "hopper", "--from", str(out), "--episodes", "2", "--top", "1"]) == 0
+    assert json.loads((out / "manifest.json").read_text())["selection_seeds"] == [2000, 2001]
 
 
 def test_resume_restores_the_saved_replay_or_refills_for_the_asked_steps(tmp_path):
