@@ -224,8 +224,8 @@ def test_manifest_clean_return_is_reproduced(env):
 # `experts.rollouts(env, experts.load(env), seeds=range(20))`.
 QUALITY_BAR = {"hopper": 3000.0, "walker2d": 4000.0, "ant": 3000.0}
 NOT_MET = {  # measured reason, until the expert is retrained and re-shipped
-    "walker2d": "shipped walker2d expert: 3653 +- 423 on seeds 0-19, falls on 1 of 20 (bar 4000, no falls)",
-    "ant": "shipped ant expert: 1610 +- 954 on seeds 0-19, falls on 11 of 20 (bar 3000, no falls)",
+    "walker2d": "shipped walker2d expert: 4444 +- 277 on seeds 0-19, falls on 1 of 20 (bar 4000, no falls)",
+    "ant": "shipped ant expert: 4404 +- 1369 on seeds 0-19, falls on 3 of 20 (bar 3000, no falls)",
 }
 
 
