@@ -9,8 +9,8 @@ import pytest
 import residual_bench as rb
 from residual_bench import calibration, registry
 
-# the v2 tables were tuned on seeds 0..19 and calibrated with `--episodes 20 --holdout 20`:
-# seeds 20..39 are held out (tasks/v2/CALIBRATION.md)
+# the v2 tables were tuned on seeds 0..19; seeds 20..39 are held out (tasks/v2/CALIBRATION.md
+# reports seeds 0..9 and 20..29)
 TUNING_SEEDS = range(0, 20)
 HELD_OUT_SEEDS = range(20, 40)
 
@@ -55,13 +55,15 @@ def test_oracle_refuses_modes_without_inverse():
 
 
 # Bounds the v2 tables miss on held-out seeds, measured (tasks/v2/CALIBRATION.md,
-# held-out seeds 20-33); xfail until the tables or the experts change.
+# held-out seeds 20-29, against the experts shipped 2026-12-14); xfail until the
+# tables or the experts change.
 V2_MISSES = {
-    "hopper": "mismatch: oracle recovers 0.25 of a 30% loss (bound 0.5): with the full range reachable "
+    "hopper": "mismatch: oracle recovers 0.22 of a 40% loss (bound 0.5): with the full range reachable "
               "hopper loses <= 4%; costly draws remove push-off authority no |u| <= 1 restores",
-    "walker2d": "mismatch costs 6% (bound 20%), oracle recovers 0.41; ramp/switch-mismatch cost 6% (bound 10%)",
-    "ant": "delay costs 80.3% (bound 80%), mismatch oracle recovery 0.16: within the noise of an expert "
-           "that tips over on about half the seeds",
+    "walker2d": "mismatch costs 13% on seeds 20-29 (bound 20%; 48% on 0-9) and the oracle recovers 0.22 "
+                "(0.75 on 0-9): per-episode SD 1100-1750 on 10 seeds",
+    "ant": "delay costs 94% and stress 83% (bound 80%) against the 1164k expert: the v2 ant tables were "
+           "set against an expert that fell on half the seeds and need re-tuning",
 }
 
 
