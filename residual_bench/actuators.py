@@ -203,8 +203,14 @@ def mismatch_effect(matrix, biases):
     """Effect size of a mismatch draw: the mean over actuators ``j`` of the largest
     error ``|a_j - u_j|`` over commands in the box,
     ``mean_j (sum_i |M - I|_ji + |c_j|)``."""
-    dev = np.abs(np.asarray(matrix, dtype=np.float64) - np.eye(len(biases)))
-    return float(np.mean(dev.sum(axis=1) + np.abs(biases)))
+    return float(_effects(np.asarray(matrix, dtype=np.float64), np.asarray(biases)))
+
+
+def _effects(matrices, biases):
+    """:func:`mismatch_effect` of one ``(M, c)`` or of stacked ones (the same reductions
+    over the last axes, so a stacked entry is bit for bit its single value)."""
+    dev = np.abs(matrices - np.eye(biases.shape[-1]))
+    return np.mean(dev.sum(axis=-1) + np.abs(biases), axis=-1)
 
 
 @functools.lru_cache(maxsize=None)
@@ -306,8 +312,7 @@ def draw_coupled(rng, m, gain_low, gain_high, bias, coupling, min_effect, reach,
         matrices[:, diag] = _uniform(u[:, :m], gain_low, gain_high)
         matrices[:, off] = _uniform(u[:, m:m + n_off], -coupling, coupling)
         biases = _uniform(u[:, m + n_off:], -bias, bias)
-        effect = np.mean(np.abs(matrices - np.eye(m)).sum(axis=2) + np.abs(biases), axis=1)  # mismatch_effect
-        cand = np.flatnonzero(effect >= min_effect)
+        cand = np.flatnonzero(_effects(matrices, biases) >= min_effect)
         if cand.size >= _FILTER_FROM:
             cand = cand[_may_reach(matrices[cand], biases[cand], reach, max_correction)]
         if cand.size == 0:
