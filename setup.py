@@ -37,16 +37,21 @@ setup(
     package_data=data_files,
     include_package_data=False,
     install_requires=[
-        "numpy>=1.26",
-        "dm-control>=1.0.20,<2",
-        "mujoco>=3.1",
+        # The numeric stack is pinned: a paired episode re-runs to the stored return only
+        # on the stack (and CPU) it was made on -- a new MuJoCo or NumPy release changed
+        # the shipped walker2d expert's clean return on seed 0 by 0.4% and a curve
+        # episode by 137 return points (protocol/platform.py, DESIGN.md). Results record
+        # these versions; moving a pin is a deliberate change, with re-measured results.
+        "numpy==2.4.6",
+        "dm-control==1.0.53",
+        "mujoco==4.1.0",
         "dm-env>=1.6,<2",
         "dm-tree>=0.1.8",
         "gymnasium>=1.0,<2",
-        "jax>=0.4.30",
-        "jaxlib>=0.4.30",
-        "flax>=0.8",
-        "optax>=0.2",
+        "jax==0.10.2",
+        "jaxlib==0.10.2",
+        "flax==0.12.8",
+        "optax==0.2.9",
         # tensorflow-probability 0.25.0 fails to import against current JAX; a
         # pinned nightly provides the same module and works (DESIGN.md).
         "tfp-nightly==0.26.0.dev20261128",

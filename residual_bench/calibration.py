@@ -220,7 +220,9 @@ def render(all_results, seeds, params_by_env, experts_info, holdout=None, holdou
         info = experts_info.get(env, {})
         lines += [f"## {env}", "",
                   f"Expert: {info.get('training_steps', '?')} SAC steps, sha256 "
-                  f"`{str(info.get('sha256', '?'))[:12]}…`.", "",
+                  f"`{str(info.get('sha256', '?'))[:12]}…`"
+                  + (f", action scale {info['action_scale']:g}" if info.get("action_scale", 1.0) != 1.0 else "")
+                  + ".", "",
                   f"Tuning seeds {seeds[0]}..{seeds[-1]}:", ""]
         lines += _task_table(results) + [""] + _bounds_table(results, bounds)
         if holdout and env in holdout:

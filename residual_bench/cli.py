@@ -112,6 +112,23 @@ def _cmd_rescore_expert(args):
     return 0
 
 
+def _cmd_scale_expert(args):
+    from residual_bench import experts
+
+    try:
+        scales = [float(x) for x in args.scales.split(",") if x] if args.scales else experts.ACTION_SCALES
+    except ValueError:
+        raise ValueError(f"--scales must be comma-separated numbers in (0, 1], got {args.scales!r}") from None
+    man = experts.choose_action_scale(args.env, args.run_dir or experts.expert_dir(args.env), scales=scales,
+                                      episodes=args.episodes, rule=args.select)
+    sel = man["action_scale_selection"]
+    print(f"[{args.env}] action scale {man['action_scale']:g} (best by {sel['rule']} on seeds "
+          f"{sel['seeds'][0]}..{sel['seeds'][1]})"
+          + (f"; clean return {man['clean_return_mean']:.1f} ± {man['clean_return_sd']:.1f}"
+             if "clean_return_mean" in man else ""))
+    return 0
+
+
 def _cmd_ship_expert(args):
     from residual_bench import experts
 
@@ -151,9 +168,16 @@ def _cmd_curves(args):
         except VerificationError as exc:
             print(f"NOT VERIFIED: {exc}")
             return 1
+        oth = rep["other_platform"]
+        same = rep["checkpoints"] - oth["checkpoints"]
         print(f"verified {rep['runs']} curve runs: {rep['episodes']} paired episodes at {rep['checkpoints']} "
-              f"checkpoints re-run from the shipped policies, max |re-run - stored| = "
-              f"{rep['max_abs_deviation']:.2g}")
+              f"checkpoints re-run from the shipped policies; {same} checkpoint(s) made on this platform "
+              f"reproduced, max |re-run - stored| = {rep['max_abs_deviation']:.2g}")
+        if oth["checkpoints"]:
+            print(f"  {oth['checkpoints']} checkpoint(s) were made on another platform: policies and identities "
+                  f"verified, {oth['within_tolerance']} of {oth['episodes']} re-run episodes equal the stored "
+                  f"ones (max |re-run - stored| = {oth['max_abs_deviation']:.3g}; chaotic episodes reproduce "
+                  f"exactly only on their platform). Differences: " + " | ".join(oth["differences"]))
     rows = curves.collect(out)
     print(f"{'env':<9} {'mixture':<15} {'representation':<28} {'steps':>7} {'runs':>4} {'n':>4} "
           f"{'mean diff':>10} {'95% CI':>20}")
@@ -176,8 +200,13 @@ def _cmd_verify(args):
         print(f"NOT VERIFIED: {exc}")
         return 1
     for r in reports:
+        oth = r["other_platform"]
         print(f"verified {r['entry']}: {r['runs']} runs, {r['episodes_checked']} of {r['episodes_total']} "
-              f"paired episodes re-run, max |re-run - stored| = {r['max_abs_deviation']:.3g}")
+              f"paired episodes re-run, max |re-run - stored| = {r['max_abs_deviation']:.3g}"
+              + (f" on this platform; {oth['episodes']} episode(s) of runs made on another platform re-run, "
+                 f"{oth['within_tolerance']} equal the stored returns (max |re-run - stored| = "
+                 f"{oth['max_abs_deviation']:.3g}; not compared: {' | '.join(oth['differences'])})"
+                 if oth["episodes"] else ""))
     return 0
 
 
@@ -251,6 +280,16 @@ def build_parser():
     rs.add_argument("--top", type=int, default=5, help="candidates rescored (best by their training evaluation)")
     rs.add_argument("--select", default="no-fall", choices=["mean", "no-fall"])
     rs.set_defaults(func=_cmd_rescore_expert)
+    sc = sub.add_parser("scale-expert", help="pick an expert's action scale k (actions k*tanh(.)) on the "
+                        "rescoring seeds and record it in its manifest (after rescore-expert, before or "
+                        "after ship-expert)")
+    sc.add_argument("env", choices=["hopper", "walker2d", "ant"])
+    sc.add_argument("--from", dest="run_dir", default=None,
+                    help="expert folder (default: the shipped agents/experts/ENV)")
+    sc.add_argument("--scales", default=None, help="comma-separated scales in (0, 1] (default 0.5,0.55,...,1)")
+    sc.add_argument("--episodes", type=int, default=40, help="clean seeds 2000.. per scale")
+    sc.add_argument("--select", default="no-fall", choices=["mean", "no-fall"])
+    sc.set_defaults(func=_cmd_scale_expert)
     cal = sub.add_parser("calibrate", help="measure the experts on every task and write tasks/<version>/CALIBRATION.md")
     cal.add_argument("--version", default=None, help="task version to calibrate (default: the latest)")
     cal.add_argument("--envs", default="hopper,walker2d,ant")

@@ -14,6 +14,7 @@ Retrain one with::
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import os
@@ -90,8 +91,11 @@ class Expert:
         if backend not in ("numpy", "jax"):
             raise ValueError(f"unknown expert backend {backend!r}; allowed: 'numpy', 'jax'")
         self.env = env
+        self.config = config
         self.manifest = manifest or {}
         self.backend = backend
+        #: a = action_scale * tanh(loc(o)); the manifest's ``action_scale`` (default 1)
+        self.action_scale = action_scale(self.manifest)
         obs_dim, act_dim = _dims(env)
         self.obs_dim, self.act_dim = obs_dim, act_dim
         policy = SACNetworks(act_dim, config).policy
@@ -117,10 +121,12 @@ class Expert:
             h += b
             np.maximum(h, 0.0, out=h)
         w, b = self._head
-        return np.tanh(h @ w + b).astype(np.float64)
+        a = np.tanh(h @ w + b).astype(np.float64)
+        return a if self.action_scale == 1.0 else a * self.action_scale
 
     def act_jax(self, o):
-        return np.asarray(self._act(self._params, o.astype(np.float32)), dtype=np.float64)
+        a = np.asarray(self._act(self._params, o.astype(np.float32)), dtype=np.float64)
+        return a if self.action_scale == 1.0 else a * self.action_scale
 
     def __call__(self, observation):
         o = np.asarray(observation)
@@ -131,6 +137,28 @@ class Expert:
     @property
     def params(self):
         return self._params
+
+
+def _valid_scale(k, what="action_scale"):
+    if isinstance(k, bool) or not isinstance(k, (int, float)) or not 0.0 < float(k) <= 1.0:
+        raise ValueError(f"{what} must be a number in (0, 1], got {k!r}")
+    return float(k)
+
+
+def action_scale(manifest):
+    """The expert's action scale k from its manifest (a = k tanh(loc(o)); 1 when absent)."""
+    return _valid_scale(manifest.get("action_scale", 1.0), "manifest action_scale")
+
+
+def identity_sha256(manifest):
+    """The expert's identity in every stored result and run key: the policy file's sha256,
+    or -- with an action scale other than 1, since the same weights scaled act otherwise --
+    the sha256 of both."""
+    k = action_scale(manifest)
+    if k == 1.0:
+        return manifest["sha256"]
+    key = json.dumps({"policy_sha256": manifest["sha256"], "action_scale": k}, sort_keys=True)
+    return hashlib.sha256(key.encode()).hexdigest()
 
 
 def expert_dir(env):
@@ -440,6 +468,56 @@ def rescore(env, run_dir, episodes=20, top=5, rule="no-fall", log=print):
     return manifest
 
 
+#: the action scales ``choose_action_scale`` tries by default: 0.5, 0.55, ..., 1.0
+ACTION_SCALES = tuple(round(0.5 + 0.05 * i, 2) for i in range(11))
+
+
+def choose_action_scale(env, directory, scales=ACTION_SCALES, episodes=40, rule="no-fall", log=print):
+    """Pick the expert's action scale k (its actions are k * tanh(loc(o))) on the
+    rescoring seeds and record it in ``directory``'s manifest (a training run's
+    folder, or a shipped expert's).
+
+    SAC's policy drives its motors near saturation; on ant some clean episodes
+    end in a jump past the healthy height (z > 1), and the same weights with a
+    smaller k walk without jumping. Each k in ``scales`` is rolled out on
+    ``episodes`` clean seeds ``RESCORE_SEED_BASE``.. (disjoint from the selection
+    seeds and from the clean check 0..19); the best by ``rule`` (see
+    ``selection_score``) becomes the manifest's ``action_scale``, with every
+    tried scale's mean and falls in ``action_scale_selection``. The scale is part
+    of the expert's identity (``identity_sha256``), so results of the scaled and
+    the unscaled expert never mix. A shipped manifest's clean returns are
+    re-measured with the new scale. Returns the manifest."""
+    if rule not in SELECTION_RULES:
+        raise ValueError(f"unknown selection rule {rule!r}; allowed: {list(SELECTION_RULES)}")
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    scales = [_valid_scale(k, "every action scale") for k in scales]
+    if not scales:
+        raise ValueError("scales must name at least one action scale in (0, 1]")
+    src = load_from(directory, env)
+    seeds = range(RESCORE_SEED_BASE, RESCORE_SEED_BASE + episodes)
+    tried = []
+    for k in scales:
+        expert = Expert(env, src.params, src.config, dict(src.manifest, action_scale=k))
+        rets, lens = rollouts(env, expert, seeds)
+        falls = int(np.sum(lens < 1000))
+        tried.append({"action_scale": k, "mean_return": float(rets.mean()), "falls": falls,
+                      "score": list(selection_score(rets, lens, rule))})
+        sd = f" ± {rets.std(ddof=1):.1f}" if len(rets) > 1 else ""
+        log(f"[{env}] action scale {k:g}: {rets.mean():.1f}{sd}, "
+            f"falls {falls}/{len(lens)} on seeds {seeds[0]}..{seeds[-1]}")
+    best = max(tried, key=lambda t: tuple(t["score"]))
+    manifest = dict(src.manifest)
+    manifest.update({"action_scale": best["action_scale"],
+                     "action_scale_selection": {"seeds": [seeds[0], seeds[-1]], "rule": rule, "tried": tried}})
+    if "clean_returns" in manifest:      # a shipped expert: its clean check is of the scaled policy
+        check = range(manifest["clean_return_seeds"][0], manifest["clean_return_seeds"][1] + 1)
+        manifest.update(_clean_check(env, Expert(env, src.params, src.config, manifest), check))
+    checkpoint.atomic_write(os.path.join(str(directory), "manifest.json"), json.dumps(manifest, indent=2).encode())
+    _CACHE.pop(env, None)
+    return manifest
+
+
 def _save_replay(out, steps, replay):
     """The replay at ``steps``, next to last.msgpack (atomic; a local file, not shipped)."""
     checkpoint.atomic_pickle(os.path.join(out, REPLAY_FILE), {"steps": int(steps), "replay": replay})
@@ -489,6 +567,33 @@ def plot_curve(run_dir, out_png, env):
     checkpoint.atomic_write(out_png, buf.getvalue())
 
 
+def _clean_check(env, expert, seeds):
+    """The manifest's clean check: per-seed clean returns on ``seeds`` and the
+    platform they were measured on (``protocol.platform``: episodes reproduce
+    exactly only there)."""
+    from residual_bench.protocol import platform
+
+    rets = evaluate_policy(env, expert, seeds=seeds)
+    return {"clean_return_mean": float(rets.mean()),
+            "clean_return_sd": float(rets.std(ddof=1)) if len(rets) > 1 else 0.0,
+            "clean_return_seeds": [int(seeds[0]), int(seeds[-1])], "clean_returns": [float(r) for r in rets],
+            "clean_check_platform": platform.signature()}
+
+
+def remeasure_clean(env, directory=None):
+    """Re-measure a shipped expert's clean check (same seeds) on this platform and
+    rewrite its manifest; the policy and its identity do not change. Returns the
+    manifest."""
+    directory = str(directory or expert_dir(env))
+    src = load_from(directory, env)
+    man = dict(src.manifest)
+    seeds = range(man["clean_return_seeds"][0], man["clean_return_seeds"][1] + 1)
+    man.update(_clean_check(env, src, seeds))
+    checkpoint.atomic_write(os.path.join(directory, "manifest.json"), json.dumps(man, indent=2).encode())
+    _CACHE.pop(env, None)
+    return man
+
+
 def ship(env, run_dir, episodes=10):
     """Copy a training run's best policy into the package with a full manifest.
 
@@ -497,15 +602,14 @@ def ship(env, run_dir, episodes=10):
     ``evals.csv`` (the training log's evaluation summary).
     """
     src = load_from(run_dir, env)
-    rets = evaluate_policy(env, src, seeds=range(episodes))
+    check = _clean_check(env, src, range(episodes))
     dst = expert_dir(env)
     os.makedirs(dst, exist_ok=True)
     for name in ("policy.msgpack", "policy.msgpack.sha256", "evals.csv"):
         with open(os.path.join(run_dir, name), "rb") as f:
             checkpoint.atomic_write(os.path.join(dst, name), f.read())
     manifest = dict(src.manifest)
-    manifest.update({"clean_return_mean": float(rets.mean()), "clean_return_sd": float(rets.std(ddof=1)),
-                     "clean_return_seeds": [0, episodes - 1], "clean_returns": [float(r) for r in rets]})
+    manifest.update(check)
     checkpoint.atomic_write(os.path.join(dst, "manifest.json"), json.dumps(manifest, indent=2).encode())
     plot_curve(run_dir, os.path.join(dst, "curve.png"), env)
     _CACHE.pop(env, None)

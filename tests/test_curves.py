@@ -142,6 +142,26 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
     curves._write_csv(str(csv_path), curves.EPISODE_COLUMNS, rows2)   # every stored return edited
     with pytest.raises(VerificationError, match="re-run residual return .* != stored"):
         curves.verify_curves(out, log=logs.append)
+    # each checkpoint records the platform it was evaluated on; where that is another one,
+    # the re-run episodes are counted, not compared (chaotic episodes reproduce only there)
+    from residual_bench.protocol import platform
+
+    assert status["platform"] == {"300": platform.signature(), "600": platform.signature()}
+    st_path = tmp_path / "curves" / "runs" / f"{key}.json"
+    st = json.loads(st_path.read_text())
+    st["platform"]["600"] = dict(st["platform"]["600"], cpu="another CPU")
+    st_path.write_text(json.dumps(st))
+    with pytest.raises(VerificationError, match=f"@ 300: hopper/.* re-run residual return .* != stored"):
+        curves.verify_curves(out, log=logs.append)        # 300 was made here: still compared
+    st["platform"]["300"] = dict(st["platform"]["300"], packages={"mujoco": "0.0"})
+    st_path.write_text(json.dumps(st))
+    logs.clear()
+    rep = curves.verify_curves(out, sample=2, log=logs.append)
+    oth = rep["other_platform"]
+    assert oth["checkpoints"] == 2 and oth["episodes"] == 4 and oth["within_tolerance"] == 0
+    assert oth["max_abs_deviation"] == pytest.approx(50, abs=0.01)
+    assert any("cpu 'another CPU' stored" in d for d in oth["differences"])
+    assert "2 made on another platform" in logs[-1]
 
 
 def test_collect_refuses_a_folder_without_runs(tmp_path):

@@ -198,6 +198,61 @@ def test_resume_restores_the_saved_replay_or_refills_for_the_asked_steps(tmp_pat
         experts.train("hopper", steps=10, out=str(out), resume=True, refill=0)
 
 
+def test_action_scale_scales_the_actions_and_is_part_of_the_identity(tmp_path, monkeypatch):
+    dst = tmp_path / "hopper"
+    shutil.copytree(experts.expert_dir("hopper"), dst)
+    base = experts.load_from(dst, "hopper")
+    man = json.loads((dst / "manifest.json").read_text())
+    assert base.action_scale == 1.0 and experts.identity_sha256(man) == man["sha256"]
+    man["action_scale"] = 0.6
+    (dst / "manifest.json").write_text(json.dumps(man))
+    scaled = experts.load_from(dst, "hopper")
+    o = np.random.default_rng(0).normal(size=base.obs_dim)
+    np.testing.assert_array_equal(scaled(o), 0.6 * base(o))
+    np.testing.assert_allclose(scaled.act_jax(o), 0.6 * base.act_jax(o), rtol=1e-12)
+    # the same weights at another scale are another expert: results keyed by it never mix
+    ids = {experts.identity_sha256(dict(man, action_scale=k)) for k in (1.0, 0.6, 0.7)}
+    assert len(ids) == 3 and man["sha256"] in ids
+    from residual_bench.protocol import core
+
+    monkeypatch.setattr(experts, "expert_dir", lambda env: dst)
+    assert core.expert_sha256("hopper") == experts.identity_sha256(man) != man["sha256"]
+    for bad in (0, 1.5, -0.1, "0.5", True):
+        (dst / "manifest.json").write_text(json.dumps(dict(man, action_scale=bad)))
+        with pytest.raises(ValueError, match=r"action_scale must be a number in \(0, 1\], got " + repr(bad)):
+            experts.load_from(dst, "hopper")
+
+
+def test_choose_action_scale_keeps_the_best_on_the_rescoring_seeds_and_remeasures_the_clean_check(tmp_path):
+    dst = tmp_path / "hopper"
+    shutil.copytree(experts.expert_dir("hopper"), dst)
+    man = json.loads((dst / "manifest.json").read_text())
+    man.update({"clean_return_seeds": [0, 1], "clean_returns": man["clean_returns"][:2]})
+    (dst / "manifest.json").write_text(json.dumps(man))
+    lines = []
+    out = experts.choose_action_scale("hopper", dst, scales=(0.5, 1.0), episodes=2, log=lines.append)
+    sel = out["action_scale_selection"]
+    assert [t["action_scale"] for t in sel["tried"]] == [0.5, 1.0] and sel["seeds"] == [2000, 2001]
+    assert len(lines) == 2 and all("seeds 2000..2001" in m for m in lines)
+    best = max(sel["tried"], key=lambda t: (-t["falls"], t["mean_return"]))
+    assert out["action_scale"] == best["action_scale"]
+    # what the manifest says is what loading it gives: the scale, and the clean check of the scaled policy
+    expert = experts.load_from(dst, "hopper")
+    assert expert.action_scale == out["action_scale"]
+    rets, _ = experts.rollouts("hopper", expert, range(2000, 2002))
+    assert float(rets.mean()) == pytest.approx(best["mean_return"])
+    assert experts.evaluate_policy("hopper", expert, seeds=[0])[0] == pytest.approx(out["clean_returns"][0])
+    assert out["clean_return_mean"] == pytest.approx(np.mean(out["clean_returns"]))
+    with pytest.raises(ValueError, match=r"every action scale must be a number in \(0, 1\], got 1.2"):
+        experts.choose_action_scale("hopper", dst, scales=(0.5, 1.2), episodes=1)
+    from residual_bench.cli import main
+
+    with pytest.raises(ValueError, match="--scales must be comma-separated numbers"):
+        main(["scale-expert", "hopper", "--from", str(dst), "--scales", "0.5,big"])
+    assert main(["scale-expert", "hopper", "--from", str(dst), "--scales", "0.9", "--episodes", "1"]) == 0
+    assert json.loads((dst / "manifest.json").read_text())["action_scale"] == 0.9
+
+
 def test_selection_rules():
     # 'no-fall': fewer terminated episodes beat a higher mean
     steady = experts.selection_score([900.0, 950.0], [1000, 1000], "no-fall")
@@ -211,8 +266,14 @@ def test_selection_rules():
 
 @pytest.mark.parametrize("env", ENVS)
 def test_manifest_clean_return_is_reproduced(env):
-    # the shipped manifest's per-seed clean returns are what the expert really gets
+    # the shipped manifest's per-seed clean returns are what the expert really gets -- on the
+    # platform they were measured on (chaotic episodes: elsewhere they differ; protocol.platform)
+    from residual_bench.protocol import platform
+
     man = experts.load(env).manifest
+    elsewhere = platform.difference(man.get("clean_check_platform"))
+    if elsewhere is not None:
+        pytest.skip(f"{env} expert's clean check was measured on another platform: {elsewhere}")
     assert man["clean_return_seeds"][0] == 0
     r = experts.evaluate_policy(env, experts.load(env), seeds=[0])
     assert r[0] == pytest.approx(man["clean_returns"][0], rel=1e-6)
@@ -224,13 +285,16 @@ def test_manifest_clean_return_is_reproduced(env):
 # `experts.rollouts(env, experts.load(env), seeds=range(20))`.
 QUALITY_BAR = {"hopper": 3000.0, "walker2d": 4000.0, "ant": 3000.0}
 NOT_MET = {  # measured reason, until the expert is retrained and re-shipped
-    "walker2d": "shipped walker2d expert: 4444 +- 277 on seeds 0-19, falls on 1 of 20 (bar 4000, no falls)",
-    "ant": "shipped ant expert: 4404 +- 1369 on seeds 0-19, falls on 3 of 20 (bar 3000, no falls)",
+    # Falls are chaotic: the same walker2d policy fell on seed 14 of 0-19 on the machine it
+    # was shipped from and on none of them on another (AMD EPYC); on seeds 2000-2039 it
+    # fell on none there and once (seed 2020) on the other. Not strict: the machine decides it.
+    "walker2d": "shipped walker2d expert: 4444 +- 277 on seeds 0-19 with 1 fall in 20 on one machine, "
+                "4513 +- 66 with none on another (bar 4000, no falls)",
 }
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env", [pytest.param(e, marks=pytest.mark.xfail(reason=NOT_MET[e], strict=True))
+@pytest.mark.parametrize("env", [pytest.param(e, marks=pytest.mark.xfail(reason=NOT_MET[e], strict=False))
                                  if e in NOT_MET else e for e in ENVS])
 def test_shipped_expert_meets_the_quality_bar(env):
     r, lengths = experts.rollouts(env, experts.load(env), seeds=range(20))

@@ -38,7 +38,9 @@ def test_a_fresh_entry_verifies_exactly_from_its_shipped_policies(board):
         assert (board / "policies" / f"{rid}.msgpack.sha256").exists()
     (report,) = verify_board(str(board), all_episodes=True, log=lambda *a: None)
     assert report == {"entry": "raw", "runs": 2, "episodes_checked": 8, "episodes_total": 8,
-                      "max_abs_deviation": 0.0}
+                      "max_abs_deviation": 0.0,
+                      "other_platform": {"episodes": 0, "within_tolerance": 0, "max_abs_deviation": 0.0,
+                                         "differences": []}}
     sampled = verify_entry_file(board / "entries" / "raw.json", sample=1, log=lambda *a: None)
     assert sampled["episodes_checked"] == 2
 
@@ -117,3 +119,27 @@ def test_export_round_trips_the_store(board, tmp_path):
         assert (out / "runs" / f"{rid}.json").read_text() == (board / "runs" / f"{rid}.json").read_text()
         assert (out / "policies" / f"{rid}.msgpack").read_bytes() == \
             (board / "policies" / f"{rid}.msgpack").read_bytes()
+
+
+def test_a_run_made_on_another_platform_is_re_run_but_not_compared(board, tmp_path):
+    # each run records its platform (numeric stack and CPU) in its run info; chaotic
+    # episodes reproduce exactly only there, so elsewhere verify reports, not fails
+    from residual_bench.protocol import platform
+
+    b = _copy(board, tmp_path)
+    r0, r1 = json.loads((b / "entries" / "raw.json").read_text())["run_ids"]
+    path = b / "runs" / f"{r0}.json"
+    blob = json.loads(path.read_text())
+    info = json.loads(blob["run"]["checksums"]["run_info"])
+    assert info["platform"] == platform.signature()
+    info["platform"]["packages"]["mujoco"] = "0.0"
+    blob["run"]["checksums"]["run_info"] = json.dumps(info, sort_keys=True)
+    path.write_text(json.dumps(blob))
+    (report,) = verify_board(str(b), all_episodes=True, log=lambda *a: None)
+    oth = report["other_platform"]
+    assert report["episodes_checked"] == 8 and oth["episodes"] == 4 and oth["within_tolerance"] == 4
+    assert oth["differences"] == [f"mujoco 0.0 stored, {platform.signature()['packages']['mujoco']} here"]
+    # the swapped policy is still caught by its sha256 on any platform
+    shutil.copy(b / "policies" / f"{r1}.msgpack", b / "policies" / f"{r0}.msgpack")
+    with pytest.raises(VerificationError, match=f"run {r0}: policy .* has sha256 .*tampered"):
+        verify_board(str(b), log=lambda *a: None)

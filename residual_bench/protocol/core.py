@@ -166,13 +166,15 @@ def expert_return(task, eval_seed, expert=None):
 
 
 def expert_sha256(env):
-    """sha256 of ``env``'s shipped expert policy (part of a run's identity),
-    from its manifest; ``experts.load`` verifies the policy file against it
-    before any run uses the expert."""
-    from residual_bench.experts import expert_dir
+    """The identity of ``env``'s shipped expert (part of a run's identity and of
+    every cached expert return), from its manifest: the policy's sha256, or with
+    an action scale other than 1 the sha256 of both (``experts.identity_sha256``);
+    ``experts.load`` verifies the policy file against the manifest before any run
+    uses the expert."""
+    from residual_bench.experts import expert_dir, identity_sha256
 
     with open(expert_dir(env) / "manifest.json", encoding="utf-8") as f:
-        return json.load(f)["sha256"]
+        return identity_sha256(json.load(f))
 
 
 # ----------------------------------------------------------------------------
@@ -531,7 +533,10 @@ def execute_run(spec):
     else:
         raise ValueError(f"unknown run kind {spec['kind']!r}; allowed: 'representation', 'agent'")
     info["wall_s"] = round(time.time() - t0, 1)
-    checksums["run_info"] = json.dumps(info, sort_keys=True)  # training steps, episodes, wall time
+    from residual_bench.protocol import platform
+
+    info["platform"] = platform.signature()     # verify re-runs exactly only on it
+    checksums["run_info"] = json.dumps(info, sort_keys=True)  # training steps, episodes, wall time, platform
     out = {"episodes": episodes, "checksums": checksums, "code_version": code_version(),
            "privileged_used": any(_privileged_used(e) for e in rep_envs)}
     if policy is not None:

@@ -48,7 +48,7 @@ import numpy as np
 import residual_bench.benchmark as benchmark
 from residual_bench._resources import data_dir
 from residual_bench.agents import checkpoint
-from residual_bench.protocol import core
+from residual_bench.protocol import core, platform
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
            "default_out", "verify_curves", "budget_rule", "per_task", "run_key"]
@@ -328,6 +328,7 @@ def run_curve(spec, out, log=print):
         rows = [dict(r, run_key=key) for r in old_rows]
         for field in ("steps", "train_wall_s", "eval_wall_s", "policy_sha256"):
             status[field] = {str(cp): st[field][str(cp)] for cp in kept}
+        status["platform"] = {str(cp): st["platform"][str(cp)] for cp in kept if str(cp) in st.get("platform", {})}
         status.update(checkpoints_done=list(kept), privileged_used=st["privileged_used"],
                       code_version=st["code_version"],
                       resumed=st.get("resumed", []) + [{"steps": resume["steps"], "from": source,
@@ -363,6 +364,7 @@ def run_curve(spec, out, log=print):
         status["train_wall_s"][str(cp)] = round(time.time() - t0 - eval_time[0], 1)
         status["eval_wall_s"][str(cp)] = round(time.time() - te, 1)
         status["policy_sha256"][str(cp)] = digest
+        status.setdefault("platform", {})[str(cp)] = platform.signature()     # what verify compares
         status["privileged_used"] = status["privileged_used"] or any(bool(e.privileged_used) for e in rep_envs)
         _write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
         _write_json(os.path.join(out, "runs", f"{key}.json"), status)
@@ -484,11 +486,15 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
 
     Checks per run: its key is the hash of its spec's identity and checkpoints
     (an edited identity fails), the installed task tables and expert are the
-    run's, each checkpoint policy matches its sha256, and the re-run residual
+    run's, each checkpoint policy matches its sha256, and -- where the checkpoint
+    was evaluated on this platform (``protocol.platform``) -- the re-run residual
     and expert returns equal the stored ones (within ``tolerance`` plus the
     CSV's rounding). Raises ``verify.VerificationError`` naming the run,
-    checkpoint, task and seed; returns ``{"runs", "checkpoints", "episodes",
-    "max_abs_deviation"}``."""
+    checkpoint, task and seed. A checkpoint made on another platform (or before
+    platforms were recorded) is re-run too, but its returns cannot be expected
+    to match (chaotic episodes): they are counted, not failed. Returns ``{"runs",
+    "checkpoints", "episodes", "max_abs_deviation", "other_platform": {"checkpoints",
+    "episodes", "within_tolerance", "max_abs_deviation", "differences"}}``."""
     from residual_bench.protocol import verify as V
 
     if isinstance(sample, bool) or not isinstance(sample, int) or sample < 1:
@@ -499,6 +505,8 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
     rng = np.random.default_rng(seed)
     n_runs = n_cps = n_eps = 0
     worst = 0.0
+    other = {"checkpoints": 0, "episodes": 0, "within_tolerance": 0, "max_abs_deviation": 0.0,
+             "differences": []}
     for key, status in sorted(_live_statuses(out).items()):
         spec = status["spec"]
         if run_key(spec) != key:
@@ -510,6 +518,7 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
         rspec = V.spec_of(row, V.submission_folder(row))
         factory = core.entry_point(rspec)
         rows = _read_csv(os.path.join(runs_dir, f"{key}.csv"))
+        n_other = 0
         for cp in status["checkpoints_done"]:
             path = os.path.join(out, "policies", key, f"{cp}.msgpack")
             try:
@@ -518,6 +527,9 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
                 raise V.VerificationError(f"curve run {key} @ {cp}: {exc}") from None
             with open(path, "rb") as f:
                 policy = f.read()
+            elsewhere = platform.difference(status.get("platform", {}).get(str(cp)))
+            if elsewhere is not None and elsewhere not in other["differences"]:
+                other["differences"].append(elsewhere)
             eps = [r for r in rows if int(r["checkpoint"]) == int(cp)]
             pick = sorted(rng.choice(len(eps), min(sample, len(eps)), replace=False))
             actor = None
@@ -527,14 +539,26 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
                 if actor is None:
                     actor = V.residual_actor(row, policy, rspec, factory, task, s)
                 where = f"curve run {key} ({spec['representation']} seed {spec['seed']}) @ {cp}:"
-                worst = max(worst, V.rerun_paired(where, row, rspec, factory, actor, ep,
-                                                  tolerance + CSV_ROUNDING))
+                dev = V.rerun_paired(where, row, rspec, factory, actor, ep, tolerance + CSV_ROUNDING,
+                                     strict=elsewhere is None)
+                if elsewhere is None:
+                    worst = max(worst, dev)
+                else:
+                    other["episodes"] += 1
+                    other["within_tolerance"] += int(dev <= tolerance + CSV_ROUNDING)
+                    other["max_abs_deviation"] = max(other["max_abs_deviation"], dev)
                 n_eps += 1
             n_cps += 1
+            n_other += elsewhere is not None
+        other["checkpoints"] += n_other
         n_runs += 1
+        done = len(status["checkpoints_done"])
         log(f"[verify] curve run {spec['env']}/{spec['representation']}/seed{spec['seed']}: "
-            f"{len(status['checkpoints_done'])} checkpoint(s) reproduced")
-    return {"runs": n_runs, "checkpoints": n_cps, "episodes": n_eps, "max_abs_deviation": worst}
+            + (f"{done} checkpoint(s) reproduced" if not n_other else
+               f"{done - n_other} checkpoint(s) reproduced, {n_other} made on another platform "
+               "(policies and identity verified; returns re-run, not compared)"))
+    return {"runs": n_runs, "checkpoints": n_cps, "episodes": n_eps, "max_abs_deviation": worst,
+            "other_platform": other}
 
 
 def _summaries(rows, statuses):

@@ -17,10 +17,13 @@ policies and re-run their paired episodes.
    expert alone on the same task and seed, and compares both returns with the
    stored ones.
 
-On the platform the runs were made on the returns are reproduced exactly
-(every random draw is seeded, the evaluation actor is deterministic);
-elsewhere floating-point differences can grow over a 1000-step episode, so
-``tolerance`` (return points) states how far a re-run may be. Any failure
+On the platform the runs were made on (``protocol.platform``: the numeric
+stack and the CPU, recorded in each run's info) the returns are reproduced
+exactly (every random draw is seeded, the evaluation actor is deterministic),
+or within ``tolerance`` (return points); a mismatch fails. Elsewhere a
+last-bit difference can decide whether a chaotic episode falls, so the
+sampled episodes are re-run and reported but not failed (the hashes, the
+checksum and the identities above are checked on every platform). Any failure
 raises :class:`VerificationError` naming the entry, run, task and seed.
 """
 
@@ -32,7 +35,7 @@ import os
 import numpy as np
 
 from residual_bench._resources import data_dir
-from residual_bench.protocol import core, export
+from residual_bench.protocol import core, export, platform
 from residual_bench.protocol.board.entry import read_entry, verify_entry
 
 __all__ = ["VerificationError", "verify_entry_file", "verify_board", "residual_actor", "check_installed",
@@ -98,12 +101,12 @@ def residual_actor(row, policy, spec, factory, task, seed):
     return SACActor(agent.networks, params=params, deterministic=True)
 
 
-def rerun_paired(where, row, spec, factory, actor, episode, tolerance):
+def rerun_paired(where, row, spec, factory, actor, episode, tolerance, strict=True):
     """Re-run one stored paired episode (``task``, ``eval_seed``, ``return_residual``,
     ``return_expert``): the residual ``actor`` and the expert alone on the same task
     and seed. Raises :class:`VerificationError` (``where``, task, seed) when either
-    return is further than ``tolerance`` from the stored one; returns the larger
-    deviation."""
+    return is further than ``tolerance`` from the stored one (unless ``strict`` is
+    false: an episode stored on another platform); returns the larger deviation."""
     task, s = episode["task"], int(episode["eval_seed"])
     env = core.make_rep_env(core.residual_env(task, s, alpha=row["identity"]["alpha"]), spec, factory)
     worst = 0.0
@@ -111,7 +114,7 @@ def rerun_paired(where, row, spec, factory, actor, episode, tolerance):
                             ("expert", core.expert_return(task, s), episode["return_expert"])):
         dev = abs(float(got) - float(want))
         worst = max(worst, dev)
-        if dev > tolerance:
+        if strict and dev > tolerance:
             raise VerificationError(f"{where} {task} seed {s}: re-run {what} return {got!r} != stored "
                                     f"{want!r} (|diff| {dev:.6g} > tolerance {tolerance})")
     return worst
@@ -165,6 +168,7 @@ def verify_entry_file(entry_path, board_dir=None, *, sample=3, all_episodes=Fals
         episodes = {rid: store.episodes(run_ids=[rid]) for rid in run_ids}
     rng = np.random.default_rng(seed)
     checked, total, worst = 0, 0, 0.0
+    other = {"episodes": 0, "within_tolerance": 0, "max_abs_deviation": 0.0, "differences": []}
     for row in sorted(rows, key=lambda r: r["run_id"]):
         rid = row["run_id"]
         eps = episodes[rid]
@@ -180,19 +184,40 @@ def verify_entry_file(entry_path, board_dir=None, *, sample=3, all_episodes=Fals
         factory = core.entry_point(spec)
         pick = range(len(eps)) if all_episodes else sorted(rng.choice(len(eps), min(sample, len(eps)),
                                                                       replace=False))
+        elsewhere = platform.difference(_run_platform(row))
         actor = None
         for i in pick:
             ep = eps[int(i)]
             task, s = ep["task"], int(ep["eval_seed"])
             if actor is None:
                 actor = residual_actor(row, policies[rid][0], spec, factory, task, s)
-            worst = max(worst, rerun_paired(f"entry {name!r}: run {rid}", row, spec, factory, actor, ep,
-                                            tolerance))
+            dev = rerun_paired(f"entry {name!r}: run {rid}", row, spec, factory, actor, ep, tolerance,
+                               strict=elsewhere is None)
+            if elsewhere is None:
+                worst = max(worst, dev)
+            else:
+                other["episodes"] += 1
+                other["within_tolerance"] += int(dev <= tolerance)
+                other["max_abs_deviation"] = max(other["max_abs_deviation"], dev)
+                if elsewhere not in other["differences"]:
+                    other["differences"].append(elsewhere)
             checked += 1
         log(f"[verify] {name} run {rid} ({row['env']}, seed {row['seed']}): {len(pick)} of {len(eps)} "
-            f"episodes reproduced")
+            + ("episodes reproduced" if elsewhere is None else
+               f"episodes re-run; made on another platform ({elsewhere}): policy and identity verified, "
+               "returns not compared"))
     return {"entry": name, "runs": len(rows), "episodes_checked": checked, "episodes_total": total,
-            "max_abs_deviation": worst}
+            "max_abs_deviation": worst, "other_platform": other}
+
+
+def _run_platform(row):
+    """The platform a run was made on, from its run info (None before it was recorded)."""
+    import json
+
+    try:
+        return json.loads((row.get("checksums") or {}).get("run_info") or "{}").get("platform")
+    except (TypeError, ValueError):
+        return None
 
 
 def verify_board(board_dir="leaderboard", entries=None, **kw):

@@ -1,0 +1,75 @@
+"""The platform a result was made on: the numeric stack and the CPU.
+
+Every random draw is seeded, so on one platform a paired episode re-runs to the
+same return, bit for bit. Across platforms it does not: locomotion is chaotic,
+and a last-bit difference in one matmul or contact solve (another MuJoCo or
+NumPy build, another CPU's vector units) can decide whether an episode falls.
+Measured: the shipped walker2d expert's clean return on seed 0 is 4474.50 on
+the machine it was shipped from and 4456.87 on another (MuJoCo 4.1.0, NumPy
+2.4.6); a curve episode differed by 137 return points.
+
+So results record the platform (:func:`signature`) and verification compares
+it (:func:`difference`): exact where it is the same, and where it differs the
+re-run returns are reported, not failed -- the hashes and identities are still
+checked everywhere.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.metadata
+import platform as _platform
+
+__all__ = ["PACKAGES", "signature", "difference"]
+
+#: the packages whose version can change a trajectory's floating-point values
+PACKAGES = ("mujoco", "dm-control", "numpy", "jax", "jaxlib", "flax", "optax")
+
+
+def _cpu():
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return _platform.processor() or "unknown"
+
+
+def _version(package):
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+@functools.lru_cache(maxsize=1)
+def _signature():
+    return {"python": _platform.python_version(), "machine": _platform.machine(), "cpu": _cpu(),
+            "packages": {p: _version(p) for p in PACKAGES}}
+
+
+def signature() -> dict:
+    """This process's platform: Python, machine, CPU model and the versions of
+    :data:`PACKAGES` (a fresh dict)."""
+    s = _signature()
+    return {**s, "packages": dict(s["packages"])}
+
+
+def difference(stored, here=None) -> str | None:
+    """None when ``stored`` (a :func:`signature`) is this platform (or ``here``);
+    else what differs, in words ("not recorded" for a result made before
+    platforms were recorded)."""
+    here = signature() if here is None else here
+    if not stored:
+        return "platform not recorded"
+    parts = []
+    for k in ("python", "machine", "cpu"):
+        if stored.get(k) != here.get(k):
+            parts.append(f"{k} {stored.get(k)!r} stored, {here.get(k)!r} here")
+    sp, hp = stored.get("packages") or {}, here.get("packages") or {}
+    for p in sorted(set(sp) | set(hp)):
+        if sp.get(p) != hp.get(p):
+            parts.append(f"{p} {sp.get(p)} stored, {hp.get(p)} here")
+    return "; ".join(parts) or None
