@@ -54,16 +54,17 @@ def test_oracle_refuses_modes_without_inverse():
             calibration.oracle_command(np.zeros(3), info)
 
 
-# Bounds the v2 tables miss on held-out seeds, measured (tasks/v2/CALIBRATION.md,
-# held-out seeds 20-29, against the experts shipped 2026-12-14); xfail until the
-# tables or the experts change.
-V2_MISSES = {
-    "hopper": "mismatch: oracle recovers 0.22 of a 40% loss (bound 0.5): with the full range reachable "
-              "hopper loses <= 4%; costly draws remove push-off authority no |u| <= 1 restores",
-    "walker2d": "mismatch costs 13% on seeds 20-29 (bound 20%; 48% on 0-9) and the oracle recovers 0.22 "
-                "(0.75 on 0-9): per-episode SD 1100-1750 on 10 seeds",
-    "ant": "delay costs 94% and stress 83% (bound 80%) against the 1164k expert: the v2 ant tables were "
-           "set against an expert that fell on half the seeds and need re-tuning",
+# Bounds the v2 tables miss, measured (tasks/v2/CALIBRATION.md, tuning seeds 0-9 and
+# held-out seeds 20-29, against the shipped experts, the ant at action scale 0.75);
+# xfail until the tables or the experts change.
+V2_MISSES = {  # tasks/v2/CALIBRATION.md, measured 2026-12-17 (MuJoCo 4.1.0, NumPy 2.4.6, AMD EPYC)
+    "hopper": "mismatch: oracle recovers 0.23 of a 40% loss on seeds 20-29 (bound 0.5; met on 0-9): "
+              "with the full range reachable hopper loses <= 4%; costly draws remove push-off authority "
+              "no |u| <= 1 restores",
+    "walker2d": "mismatch costs 19% and switch-mismatch 9% on seeds 20-29 (bounds 20% / 10%; met on 0-9): "
+                "per-episode SD 650-1200 on 10 seeds",
+    "ant": "nonlinear costs 84% (bound 80%) on both seed sets: the shipped ant acts 0.75 tanh(.), so more "
+           "of its commands fall in the 0.15 dead zone; the oracle recovers 70% of the loss",
 }
 
 
