@@ -171,8 +171,9 @@ def _cmd_curves(args):
         oth = rep["other_platform"]
         same = rep["checkpoints"] - oth["checkpoints"]
         print(f"verified {rep['runs']} curve runs: {rep['episodes']} paired episodes at {rep['checkpoints']} "
-              f"checkpoints re-run from the shipped policies; {same} checkpoint(s) made on this platform "
-              f"reproduced, max |re-run - stored| = {rep['max_abs_deviation']:.2g}")
+              f"checkpoints re-run from the shipped policies"
+              + (f"; {same} checkpoint(s) made on this platform reproduced, max |re-run - stored| = "
+                 f"{rep['max_abs_deviation']:.2g}" if same else ""))
         if oth["checkpoints"]:
             print(f"  {oth['checkpoints']} checkpoint(s) were made on another platform: policies and identities "
                   f"verified, {oth['within_tolerance']} of {oth['episodes']} re-run episodes equal the stored "
@@ -201,12 +202,14 @@ def _cmd_verify(args):
         return 1
     for r in reports:
         oth = r["other_platform"]
+        here = r["episodes_checked"] - oth["episodes"]
         print(f"verified {r['entry']}: {r['runs']} runs, {r['episodes_checked']} of {r['episodes_total']} "
-              f"paired episodes re-run, max |re-run - stored| = {r['max_abs_deviation']:.3g}"
-              + (f" on this platform; {oth['episodes']} episode(s) of runs made on another platform re-run, "
-                 f"{oth['within_tolerance']} equal the stored returns (max |re-run - stored| = "
-                 f"{oth['max_abs_deviation']:.3g}; not compared: {' | '.join(oth['differences'])})"
-                 if oth["episodes"] else ""))
+              f"paired episodes re-run"
+              + (f"; {here} made on this platform reproduced, max |re-run - stored| = "
+                 f"{r['max_abs_deviation']:.3g}" if here else "")
+              + (f"; {oth['episodes']} made on another platform: {oth['within_tolerance']} equal the stored "
+                 f"returns, max |re-run - stored| = {oth['max_abs_deviation']:.3g} (not compared: "
+                 f"{' | '.join(oth['differences'])})" if oth["episodes"] else ""))
     return 0
 
 
