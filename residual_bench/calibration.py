@@ -199,6 +199,16 @@ def _describe_bounds(bounds, alpha):
                   "adds unobservable noise behind a lag)."
 
 
+def _platform_line():
+    """Where the numbers were measured: chaotic episodes make them per platform."""
+    from residual_bench.protocol import platform
+
+    sig = platform.signature()
+    pk = ", ".join(f"{k} {v}" for k, v in sig["packages"].items())
+    return (f"Measured on {sig['cpu']} ({sig['machine']}), Python {sig['python']}, {pk}; episodes are "
+            "chaotic, so another platform gives other per-seed returns (`protocol/platform.py`).")
+
+
 def render(all_results, seeds, params_by_env, experts_info, holdout=None, holdout_seeds=(), version=None,
            bounds=None):
     """The CALIBRATION.md text. ``bounds`` defaults to the version's (:func:`version_bounds`)."""
@@ -213,7 +223,7 @@ def render(all_results, seeds, params_by_env, experts_info, holdout=None, holdou
              f"Tuning seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} episodes per task)"
              + (f"; held-out seeds {holdout_seeds[0]}..{holdout_seeds[-1]} ({len(holdout_seeds)} episodes "
                 "per task), not the seeds the parameters were chosen on" if holdout_seeds else "")
-             + ".", "",
+             + ".", "", _platform_line(), "",
              f"Bounds (`tasks/{version}/protocol.toml` [calibration]): "
              + _describe_bounds(bounds, protocol(version).alpha), ""]
     for env, results in all_results.items():

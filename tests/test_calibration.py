@@ -133,6 +133,11 @@ def test_render_reports_tuning_and_held_out_seeds():
     assert "| drop >= 10% | ramp-mismatch | 0.01 | **no** |" in held_part
     assert "| drop <= 80% | delay | 0.90 | **no** |" in held_part
     assert "delay: fractional_delay=1.5" in text
+    # the numbers are per platform (chaotic episodes): the file says which one
+    from residual_bench.protocol import platform
+
+    sig = platform.signature()
+    assert f"Measured on {sig['cpu']}" in text and f"mujoco {sig['packages']['mujoco']}" in text
 
 
 @pytest.mark.parametrize("version", ["v1", "v2"])
