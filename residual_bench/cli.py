@@ -142,7 +142,8 @@ def _cmd_calibrate(args):
     from residual_bench import calibration
 
     _, out = calibration.calibrate(envs=args.envs.split(","), episodes=args.episodes, out=args.out,
-                                   holdout=args.holdout, workers=args.workers, version=args.version)
+                                   holdout=args.holdout, workers=args.workers, version=args.version,
+                                   holdout_start=args.holdout_start)
     print(f"wrote {out}")
     return 0
 
@@ -300,6 +301,9 @@ def build_parser():
     cal.add_argument("--out", default=None)
     cal.add_argument("--holdout", type=int, default=10,
                      help="also check the fixed-mode bounds on this many further seeds (0: skip)")
+    cal.add_argument("--holdout-start", type=int, default=None,
+                     help="first held-out seed (default: --episodes; >= --episodes), e.g. 20 to skip "
+                          "seeds the tables were tuned on beyond the tuning seeds measured")
     cal.add_argument("--workers", type=int, default=1, help="measure the envs in this many processes")
     cal.set_defaults(func=_cmd_calibrate)
     cv = sub.add_parser("curves", help="learning curves: paired diff vs training steps, evaluated "

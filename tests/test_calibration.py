@@ -174,6 +174,14 @@ def test_calibrate_writes_the_versions_file_and_checks_held_out_seeds(version, t
     else:
         assert "drop <= " not in text and "| drop >= 10%" not in text
     assert [p.name for p in (root / version).iterdir() if p.name.startswith(".tmp")] == []
+    # the command line passes the held-out start (the 2026-12 calibrations needed 20..29)
+    from residual_bench.cli import main
+
+    calls.clear()
+    assert main(["calibrate", "--version", version, "--envs", "hopper", "--episodes", "2", "--holdout", "2",
+                 "--holdout-start", "20"]) == 0
+    assert calls == [("hopper", [0, 1], version), ("hopper", [20, 21], version)]
+    assert "held-out seeds 20..21" in (root / version / "CALIBRATION.md").read_text()
 
 
 @pytest.mark.parametrize("kw,match", [
