@@ -103,7 +103,11 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
     for r in rows:
         assert float(r["diff"]) == pytest.approx(float(r["return_residual"]) - float(r["return_expert"]),
                                                  abs=1e-3)
-    # the expert's returns are the same the protocol computes
+    # the expert's returns are the same the protocol computes, cached per platform
+    from residual_bench.protocol import platform as _platform
+
+    cached = json.loads((tmp_path / "curves" / "expert_returns.json").read_text())
+    assert cached and all(k.endswith("|" + _platform.key()) for k in cached)
     r0 = next(r for r in rows if r["task"] == "hopper/clean-v2")
     assert float(r0["return_expert"]) == pytest.approx(core.expert_return("hopper/clean-v2", 10000), abs=1e-3)
 

@@ -179,6 +179,21 @@ def test_a_new_expert_means_new_runs_and_new_expert_returns(tmp_path, fake_drive
         assert check_complete(man, store, None, tasks, seeds) == s2.done
 
 
+def test_expert_returns_are_cached_per_platform(tmp_path, fake_driver, monkeypatch):
+    # chaotic episodes: R(pi0) measured on another machine or numeric stack is not this one's
+    from residual_bench.protocol import platform
+
+    folder = write_manifest(tmp_path / "sub")
+    path = str(tmp_path / "results.sqlite")
+    evaluate(folder, path)
+    n_expert = fake_driver["expert"]
+    evaluate(folder, path)
+    assert fake_driver["expert"] == n_expert
+    monkeypatch.setattr(platform, "key", lambda: "f" * 16)
+    evaluate(folder, path)
+    assert fake_driver["expert"] == 2 * n_expert
+
+
 def test_identity_lists_every_input(tmp_path):
     folder = write_manifest(tmp_path / "sub", hyperparameters={"alpha": 0.2,
                                                                "representation": {}})

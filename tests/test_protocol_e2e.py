@@ -49,9 +49,11 @@ def test_runs_done_paired_and_identified(baseline_run):
         for e in eps:
             by_key.setdefault((e["task"], e["eval_seed"]), set()).add(e["return_expert"])
         assert all(len(v) == 1 for v in by_key.values())
-        sha = runs[0]["identity"]["expert_sha256"]
+        from residual_bench.protocol import platform
+
+        key = f"{runs[0]['identity']['expert_sha256']}@{platform.key()}"   # the cache is per platform
         for (task, seed), (r,) in by_key.items():
-            assert store.get_expert_return(task, seed, VERSION, sha) == r
+            assert store.get_expert_return(task, seed, VERSION, key) == r
 
 
 def test_entries_equal_a_direct_computation_from_the_episodes(baseline_run):

@@ -65,12 +65,16 @@ def leaderboard_dir(out=None):
 def ensure_expert_returns(store, tasks_by_env, eval_seeds, version=None, log=print):
     """Compute (once) and cache R(pi0) for every task x seed; return {task|seed: R}.
 
-    The cache key is (task, eval seed, ``version``, the env's expert sha256),
-    so a newly shipped expert is measured afresh."""
+    The cache key is (task, eval seed, ``version``, the env's expert identity and
+    this platform's key -- ``<sha256>@<platform.key()>`` in the store's
+    ``expert_sha256`` column), so a newly shipped expert, or another machine or
+    numeric stack, is measured afresh: chaotic episodes differ across platforms."""
+    from residual_bench.protocol import platform
+
     version = benchmark.normalize_version(version)
     out, todo = {}, []
     for env, tasks in tasks_by_env.items():
-        sha = core.expert_sha256(env)
+        sha = f"{core.expert_sha256(env)}@{platform.key()}"
         for task in tasks:
             for s in eval_seeds:
                 r = store.get_expert_return(task, int(s), version, sha)

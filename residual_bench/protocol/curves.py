@@ -154,12 +154,14 @@ def _read_csv(path):
 
 def _expert_returns(spec, out, log):
     """R(pi0) for the spec's tasks x seeds, cached in ``out/expert_returns.json``
-    by (task, seed, expert sha256, tables fingerprint)."""
+    by (task, seed, expert identity, tables fingerprint, platform key): a return
+    measured on another platform is never paired with one made here."""
     from residual_bench.registry import tables_fingerprint
 
     path = os.path.join(out, "expert_returns.json")
     cache = json.load(open(path)) if os.path.exists(path) else {}
-    tag = f"{core.expert_sha256(spec['env'])}|{tables_fingerprint(spec['benchmark_version'])}"
+    tag = (f"{core.expert_sha256(spec['env'])}|{tables_fingerprint(spec['benchmark_version'])}"
+           f"|{platform.key()}")
     rets, new = {}, False
     for task in spec["eval_tasks"]:
         for s in spec["eval_seeds"]:

@@ -20,7 +20,7 @@ import functools
 import importlib.metadata
 import platform as _platform
 
-__all__ = ["PACKAGES", "signature", "difference"]
+__all__ = ["PACKAGES", "signature", "difference", "key"]
 
 #: the packages whose version can change a trajectory's floating-point values
 PACKAGES = ("mujoco", "dm-control", "numpy", "jax", "jaxlib", "flax", "optax")
@@ -55,6 +55,15 @@ def signature() -> dict:
     :data:`PACKAGES` (a fresh dict)."""
     s = _signature()
     return {**s, "packages": dict(s["packages"])}
+
+
+def key() -> str:
+    """16 hex digits naming this platform: part of every cache key of expert
+    returns, so a value measured elsewhere is never paired with a return made here."""
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps(_signature(), sort_keys=True).encode()).hexdigest()[:16]
 
 
 def difference(stored, here=None) -> str | None:

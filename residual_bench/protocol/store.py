@@ -14,6 +14,8 @@ Layout (``SCHEMA_VERSION`` 2, created if missing)::
     expert_returns(task, eval_seed, benchmark_version, expert_sha256,
                    return_expert REAL,
                    PRIMARY KEY(task, eval_seed, benchmark_version, expert_sha256))
+    (the driver keys this cache by ``<expert identity>@<platform key>``:
+    ``api.ensure_expert_returns``)
 
 A *run* is one training run (one training seed) of one entry on one
 environment / perturbation mixture / representation / budget.  Its identity
