@@ -175,6 +175,11 @@ def _config_from(d):
     return SACConfig(**d)
 
 
+def _write_manifest(directory, manifest):
+    """``directory/manifest.json``, written atomically (temporary file, then rename)."""
+    checkpoint.atomic_write(os.path.join(str(directory), "manifest.json"), json.dumps(manifest, indent=2).encode())
+
+
 def load_from(directory, env=None):
     """Load an expert from a folder holding manifest.json + policy.msgpack(.sha256)."""
     directory = str(directory)
@@ -383,8 +388,7 @@ def train(env, steps=300_000, seed=0, out="runs/experts", config=None, eval_ever
                             "algorithm": "SAC (residual_bench.agents.sac)"}
                 if height_cap is not None:
                     manifest["training_height_cap"] = float(height_cap)
-                checkpoint.atomic_write(os.path.join(out, "manifest.json"),
-                                        json.dumps(manifest, indent=2).encode())
+                _write_manifest(out, manifest)
             checkpoint.save(os.path.join(out, "last.msgpack"), agent.learner.state)
             _save_replay(out, r["steps"], agent.replay)
             _save_candidate(out, r["steps"], agent.learner.get_variables(["policy"])[0], rets, lens)
@@ -464,7 +468,7 @@ def rescore(env, run_dir, episodes=20, top=5, rule="no-fall", log=print):
                      "selection_score": list(best_score),
                      "rescored": [{"steps": st, "mean_return": float(x.mean()), "falls": int(np.sum(ln < 1000))}
                                   for _, st, x, ln, _ in scored]})
-    checkpoint.atomic_write(os.path.join(run_dir, "manifest.json"), json.dumps(manifest, indent=2).encode())
+    _write_manifest(run_dir, manifest)
     return manifest
 
 
@@ -511,9 +515,9 @@ def choose_action_scale(env, directory, scales=ACTION_SCALES, episodes=40, rule=
     manifest.update({"action_scale": best["action_scale"],
                      "action_scale_selection": {"seeds": [seeds[0], seeds[-1]], "rule": rule, "tried": tried}})
     if "clean_returns" in manifest:      # a shipped expert: its clean check is of the scaled policy
-        check = range(manifest["clean_return_seeds"][0], manifest["clean_return_seeds"][1] + 1)
-        manifest.update(_clean_check(env, Expert(env, src.params, src.config, manifest), check))
-    checkpoint.atomic_write(os.path.join(str(directory), "manifest.json"), json.dumps(manifest, indent=2).encode())
+        manifest.update(_clean_check(env, Expert(env, src.params, src.config, manifest),
+                                     _clean_seeds(manifest)))
+    _write_manifest(directory, manifest)
     _CACHE.pop(env, None)
     return manifest
 
@@ -580,6 +584,12 @@ def _clean_check(env, expert, seeds):
             "clean_check_platform": platform.signature()}
 
 
+def _clean_seeds(manifest):
+    """The seeds of a manifest's clean check."""
+    first, last = manifest["clean_return_seeds"]
+    return range(first, last + 1)
+
+
 def remeasure_clean(env, directory=None):
     """Re-measure a shipped expert's clean check (same seeds) on this platform and
     rewrite its manifest; the policy and its identity do not change. Returns the
@@ -587,9 +597,8 @@ def remeasure_clean(env, directory=None):
     directory = str(directory or expert_dir(env))
     src = load_from(directory, env)
     man = dict(src.manifest)
-    seeds = range(man["clean_return_seeds"][0], man["clean_return_seeds"][1] + 1)
-    man.update(_clean_check(env, src, seeds))
-    checkpoint.atomic_write(os.path.join(directory, "manifest.json"), json.dumps(man, indent=2).encode())
+    man.update(_clean_check(env, src, _clean_seeds(man)))
+    _write_manifest(directory, man)
     _CACHE.pop(env, None)
     return man
 
@@ -610,7 +619,7 @@ def ship(env, run_dir, episodes=10):
             checkpoint.atomic_write(os.path.join(dst, name), f.read())
     manifest = dict(src.manifest)
     manifest.update(check)
-    checkpoint.atomic_write(os.path.join(dst, "manifest.json"), json.dumps(manifest, indent=2).encode())
+    _write_manifest(dst, manifest)
     plot_curve(run_dir, os.path.join(dst, "curve.png"), env)
     _CACHE.pop(env, None)
     return manifest

@@ -31,7 +31,7 @@ import time
 
 import residual_bench.benchmark as benchmark
 from residual_bench._resources import data_dir
-from residual_bench.protocol import core
+from residual_bench.protocol import core, platform
 from residual_bench.protocol.store import ResultsStore
 
 DEFAULT_STORE = "results.sqlite"
@@ -69,8 +69,6 @@ def ensure_expert_returns(store, tasks_by_env, eval_seeds, version=None, log=pri
     this platform's key -- ``<sha256>@<platform.key()>`` in the store's
     ``expert_sha256`` column), so a newly shipped expert, or another machine or
     numeric stack, is measured afresh: chaotic episodes differ across platforms."""
-    from residual_bench.protocol import platform
-
     version = benchmark.normalize_version(version)
     out, todo = {}, []
     for env, tasks in tasks_by_env.items():

@@ -45,6 +45,7 @@ import numpy as np
 
 from residual_bench.benchmark import Budget, protocol  # noqa: F401  (Budget re-exported)
 from residual_bench.agents.loop import PassiveActor, evaluate_episode  # noqa: F401  (PassiveActor re-exported)
+from residual_bench.protocol import platform
 
 __all__ = [
     "Budget", "get_budget", "residual_config", "resolved_alpha", "resolved_encoders", "eval_tasks",
@@ -533,8 +534,6 @@ def execute_run(spec):
     else:
         raise ValueError(f"unknown run kind {spec['kind']!r}; allowed: 'representation', 'agent'")
     info["wall_s"] = round(time.time() - t0, 1)
-    from residual_bench.protocol import platform
-
     info["platform"] = platform.signature()     # verify re-runs exactly only on it
     checksums["run_info"] = json.dumps(info, sort_keys=True)  # training steps, episodes, wall time, platform
     out = {"episodes": episodes, "checksums": checksums, "code_version": code_version(),

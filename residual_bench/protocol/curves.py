@@ -507,8 +507,7 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
     rng = np.random.default_rng(seed)
     n_runs = n_cps = n_eps = 0
     worst = 0.0
-    other = {"checkpoints": 0, "episodes": 0, "within_tolerance": 0, "max_abs_deviation": 0.0,
-             "differences": []}
+    other = {"checkpoints": 0, **V.elsewhere_tally()}
     for key, status in sorted(_live_statuses(out).items()):
         spec = status["spec"]
         if run_key(spec) != key:
@@ -530,8 +529,6 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
             with open(path, "rb") as f:
                 policy = f.read()
             elsewhere = platform.difference(status.get("platform", {}).get(str(cp)))
-            if elsewhere is not None and elsewhere not in other["differences"]:
-                other["differences"].append(elsewhere)
             eps = [r for r in rows if int(r["checkpoint"]) == int(cp)]
             pick = sorted(rng.choice(len(eps), min(sample, len(eps)), replace=False))
             actor = None
@@ -546,9 +543,7 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
                 if elsewhere is None:
                     worst = max(worst, dev)
                 else:
-                    other["episodes"] += 1
-                    other["within_tolerance"] += int(dev <= tolerance + CSV_ROUNDING)
-                    other["max_abs_deviation"] = max(other["max_abs_deviation"], dev)
+                    V.count_elsewhere(other, dev, tolerance + CSV_ROUNDING, elsewhere)
                 n_eps += 1
             n_cps += 1
             n_other += elsewhere is not None

@@ -17,7 +17,9 @@ checked everywhere.
 from __future__ import annotations
 
 import functools
+import hashlib
 import importlib.metadata
+import json
 import platform as _platform
 
 __all__ = ["PACKAGES", "signature", "difference", "key"]
@@ -57,12 +59,10 @@ def signature() -> dict:
     return {**s, "packages": dict(s["packages"])}
 
 
+@functools.lru_cache(maxsize=1)
 def key() -> str:
     """16 hex digits naming this platform: part of every cache key of expert
     returns, so a value measured elsewhere is never paired with a return made here."""
-    import hashlib
-    import json
-
     return hashlib.sha256(json.dumps(_signature(), sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -39,7 +39,7 @@ from residual_bench.protocol import core, export, platform
 from residual_bench.protocol.board.entry import read_entry, verify_entry
 
 __all__ = ["VerificationError", "verify_entry_file", "verify_board", "residual_actor", "check_installed",
-           "submission_folder", "spec_of", "rerun_paired"]
+           "submission_folder", "spec_of", "rerun_paired", "elsewhere_tally", "count_elsewhere"]
 
 
 class VerificationError(ValueError):
@@ -120,6 +120,21 @@ def rerun_paired(where, row, spec, factory, actor, episode, tolerance, strict=Tr
     return worst
 
 
+def elsewhere_tally():
+    """An empty count of re-run episodes whose results were made on another platform."""
+    return {"episodes": 0, "within_tolerance": 0, "max_abs_deviation": 0.0, "differences": []}
+
+
+def count_elsewhere(tally, dev, tolerance, elsewhere):
+    """Count one re-run episode of a result made on another platform (``elsewhere``:
+    what differs, from ``platform.difference``), whose deviation ``dev`` was not failed."""
+    tally["episodes"] += 1
+    tally["within_tolerance"] += int(dev <= tolerance)
+    tally["max_abs_deviation"] = max(tally["max_abs_deviation"], dev)
+    if elsewhere not in tally["differences"]:
+        tally["differences"].append(elsewhere)
+
+
 def check_installed(row):
     """The installed task tables and expert are the ones the run was made under."""
     from residual_bench.registry import tables_fingerprint
@@ -168,7 +183,7 @@ def verify_entry_file(entry_path, board_dir=None, *, sample=3, all_episodes=Fals
         episodes = {rid: store.episodes(run_ids=[rid]) for rid in run_ids}
     rng = np.random.default_rng(seed)
     checked, total, worst = 0, 0, 0.0
-    other = {"episodes": 0, "within_tolerance": 0, "max_abs_deviation": 0.0, "differences": []}
+    other = elsewhere_tally()
     for row in sorted(rows, key=lambda r: r["run_id"]):
         rid = row["run_id"]
         eps = episodes[rid]
@@ -196,11 +211,7 @@ def verify_entry_file(entry_path, board_dir=None, *, sample=3, all_episodes=Fals
             if elsewhere is None:
                 worst = max(worst, dev)
             else:
-                other["episodes"] += 1
-                other["within_tolerance"] += int(dev <= tolerance)
-                other["max_abs_deviation"] = max(other["max_abs_deviation"], dev)
-                if elsewhere not in other["differences"]:
-                    other["differences"].append(elsewhere)
+                count_elsewhere(other, dev, tolerance, elsewhere)
             checked += 1
         log(f"[verify] {name} run {rid} ({row['env']}, seed {row['seed']}): {len(pick)} of {len(eps)} "
             + ("episodes reproduced" if elsewhere is None else
