@@ -218,7 +218,8 @@ def _cmd_reproduce(args):
     from residual_bench.protocol import api
     from residual_bench.protocol.board.reproduction import write_reproduction
 
-    path, results = write_reproduction(api.leaderboard_dir(args.out), budget=args.budget, version=args.version)
+    path, results = write_reproduction(api.leaderboard_dir(args.out), budget=args.budget, version=args.version,
+                                       curves_dir=args.curves, checkpoint=args.checkpoint)
     done = sum(r["ours"] is not None for r in results)
     print(f"wrote {path}: {done} of {len(results)} paper rows measured")
     return 0
@@ -340,6 +341,10 @@ def build_parser():
     rp.add_argument("--out", default=None, help="board folder (default ./leaderboard)")
     rp.add_argument("--budget", default=None, help="the budget whose runs count (default: the largest with runs)")
     rp.add_argument("--version", default=None)
+    rp.add_argument("--curves", default=None,
+                    help="learning curves for rows the board has no runs for (default <out>/curves/<version>)")
+    rp.add_argument("--checkpoint", type=int, default=None,
+                    help="the curves' training step (default: per row the largest two runs reached)")
     rp.set_defaults(func=_cmd_reproduce)
     bd = sub.add_parser("board", help="render leaderboard/README.md and index.html from the entries")
     bd.add_argument("--out", default=None)

@@ -114,3 +114,79 @@ def test_the_safe_mix_baselines_train_on_safe_mix_and_count_for_their_representa
     (out / "entries" / "history_safe_mix.json").write_text(json.dumps({"run_ids": rids}))
     (row,) = reproduce(str(out), rows=[ROWS[2]], version="v2")
     assert row["n"] == 2 and row["ours"]["mean"] == pytest.approx(5.0)
+
+
+def _curve_run(runs_dir, key, rep, seed, diffs_by_checkpoint, *, mixture="train-mixed", hyperparameters=None,
+               tasks=("hopper/nonlinear-v2",), env="hopper"):
+    """A curve run's files as ``residual-bench curves`` writes them (runs/<key>.json + .csv)."""
+    spec = {"benchmark_version": "v2", "env": env, "mixture": mixture, "representation": rep, "seed": seed,
+            "hyperparameters": hyperparameters or {}, "eval_tasks": list(tasks),
+            "checkpoints": sorted(diffs_by_checkpoint)}
+    (runs_dir / f"{key}.json").write_text(json.dumps({"spec": spec, "checkpoints_done": sorted(diffs_by_checkpoint)}))
+    lines = ["benchmark_version,env,mixture,representation,seed,checkpoint,steps,task,eval_seed,"
+             "return_residual,return_expert,diff,run_key"]
+    for cp, diffs in diffs_by_checkpoint.items():
+        for task in tasks:
+            for i, d in enumerate(diffs):
+                lines.append(f"v2,{env},{mixture},{rep},{seed},{cp},{cp},{task},{10000 + i},{1000 + d},1000,{d},{key}")
+    (runs_dir / f"{key}.csv").write_text("\n".join(lines) + "\n")
+
+
+@pytest.fixture
+def curves_board(board):
+    runs = board / "curves" / "v2" / "runs"
+    runs.mkdir(parents=True)
+    # phase_rg: seeds 0 and 1 reached 100k, seed 2 only 50k -> the row reads 100k, n = 2
+    _curve_run(runs, "a0", "phase_rg", 0, {50000: [1.0, 3.0], 100000: [100.0, 300.0]})
+    _curve_run(runs, "a1", "phase_rg", 1, {50000: [5.0], 100000: [400.0]})
+    _curve_run(runs, "a2", "phase_rg", 2, {50000: [9.0]})
+    # never counted: another recipe, another mixture, a run that did not evaluate the task
+    _curve_run(runs, "b0", "phase_rg", 3, {100000: [-5000.0]}, hyperparameters={"sac": {"delta_l2": 1.0}})
+    _curve_run(runs, "b1", "phase_rg", 4, {100000: [-5000.0]}, mixture="train-stress")
+    _curve_run(runs, "b2", "phase_rg", 5, {100000: [-5000.0]}, tasks=("hopper/clean-v2",))
+    # a representation the board has runs for: the board's value wins
+    _curve_run(runs, "c0", "action_rg2d_seq", 0, {100000: [-7000.0]})
+    _curve_run(runs, "c1", "action_rg2d_seq", 1, {100000: [-7000.0]})
+    return board
+
+
+CURVE_ROW = {"env": "hopper", "task": "nonlinear", "representation": "phase_rg", "mixture": "train-mixed",
+             "mean": 305.2, "sd": 446.1}
+
+
+def test_a_row_without_board_runs_is_read_from_the_learning_curves(curves_board):
+    seq, row = reproduce(str(curves_board), rows=[ROWS[0], CURVE_ROW], version="v2")
+    assert seq["source"] == "board" and seq["ours"]["mean"] == pytest.approx(40.0)
+    assert row["source"] == "curves" and row["steps"] == 100000 and row["n"] == 2
+    want = summarize([200.0, 400.0])
+    assert row["ours"]["mean"] == pytest.approx(want.mean) and row["ours"]["sd"] == pytest.approx(want.sd)
+    assert row["sign_agrees"] is True and row["budget"] is None
+    md = render_reproduction([seq, row], "v2")
+    assert "| hopper nonlinear | phase_rg (train-mixed) | +305.2 ± 446.1 | +300.0 ± 141.4 |" in md
+    assert "| 2 | curve, 100000 steps | yes |" in md and "2 of 2 rows measured." in md
+    # a checkpoint can be asked for: at 50k all three runs count
+    (row,) = reproduce(str(curves_board), rows=[CURVE_ROW], version="v2", checkpoint=50000)
+    assert row["steps"] == 50000 and row["n"] == 3 and row["ours"]["mean"] == pytest.approx((2 + 5 + 9) / 3)
+
+
+def test_curves_are_not_read_when_a_budget_is_asked_for_and_bad_checkpoints_are_named(curves_board):
+    (row,) = reproduce(str(curves_board), rows=[CURVE_ROW], version="v2", budget="quick")
+    assert row["ours"] is None and row["source"] is None
+    with pytest.raises(ValueError, match="checkpoint must be a positive int.*'100k'"):
+        reproduce(str(curves_board), rows=[CURVE_ROW], version="v2", checkpoint="100k")
+    (row,) = reproduce(str(curves_board), rows=[CURVE_ROW], version="v2", checkpoint=25000)
+    assert row["ours"] is None
+
+
+def test_the_cli_writes_curve_rows_into_reproduction_md(curves_board):
+    from residual_bench.cli import main
+
+    runs = curves_board / "curves" / "v2" / "runs"
+    for seed, d in ((0, 50.0), (1, 150.0)):      # the shipped rows' hopper ramp-mismatch phase_rg row
+        _curve_run(runs, f"r{seed}", "phase_rg", 10 + seed, {50000: [d], 100000: [-1.0]},
+                   tasks=("hopper/ramp-mismatch-v2",))
+    assert main(["reproduce", "--out", str(curves_board), "--checkpoint", "50000"]) == 0
+    md = (curves_board / "REPRODUCTION.md").read_text()
+    assert "| hopper nonlinear | action_rg2d_seq (train-mixed) | +103.7 ± 77.6 | +40.0 ± 20.0 |" in md
+    assert "| hopper ramp-mismatch | phase_rg (train-mixed) | +305.2 ± 446.1 | +100.0 ± 70.7 |" in md
+    assert "| 2 | curve, 50000 steps | yes |" in md and "3 of 13 rows measured." in md   # + phase_action_rg keep=12 (board)

@@ -51,7 +51,7 @@ from residual_bench.agents import checkpoint
 from residual_bench.protocol import core, platform
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
-           "default_out", "verify_curves", "budget_rule", "per_task", "run_key"]
+           "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -202,6 +202,19 @@ def _live_statuses(out):
             best[lin] = (rank, k)
     keep = {k for _, k in best.values()}
     return {k: st for k, st in statuses.items() if k in keep}
+
+
+def live_runs(out):
+    """``[(status, episode rows)]`` of the runs under ``out`` that count (one per
+    training lineage, as :func:`collect` pools them); ``[]`` where ``out`` has no runs."""
+    runs_dir = os.path.join(out, "runs")
+    if not os.path.isdir(runs_dir):
+        return []
+    out_runs = []
+    for key, st in sorted(_live_statuses(out).items()):
+        path = os.path.join(runs_dir, f"{key}.csv")
+        out_runs.append((st, _read_csv(path) if os.path.exists(path) else []))
+    return out_runs
 
 
 def _status(out, key):

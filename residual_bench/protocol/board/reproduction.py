@@ -6,8 +6,15 @@ every entry under ``entries/``): the runs of the same representation (and
 representation kwargs), env and training mixture at one budget; per run the
 mean paired diff on the row's task (the benchmark version's canonical id),
 then mean +- SD over runs, the 95% t-interval over runs, n = runs -- the
-paper's own unit (2-3 training seeds). A row with no runs says what is
-missing.
+paper's own unit (2-3 training seeds).
+
+Where the board has no such runs at a non-smoke budget, the value comes from
+the learning curves (``curves/<version>/`` in the board folder, made by
+``residual-bench curves``): the curve runs of the same representation, env and
+mixture under the version's own recipe (no ``--hyperparameters``) that
+evaluated the row's task, at one checkpoint -- the largest that at least two
+of them reached (else the largest any reached) -- with the same per-run
+statistics. A row with neither says what is missing.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ import tomllib
 import numpy as np
 
 from residual_bench._resources import data_dir
-from residual_bench.protocol import export
+from residual_bench.protocol import curves, export
 from residual_bench.protocol.aggregate import canonical_task
 from residual_bench.protocol.stats import summarize
 
@@ -70,17 +77,58 @@ def _board_runs(board_dir):
     return out
 
 
-def reproduce(board_dir=None, *, budget=None, version=None, rows=None):
+def _curve_match(row, st, version, task, kwargs):
+    sp = st["spec"]
+    ident = sp.get("identity") or {}
+    return (sp["env"] == row["env"] and sp["mixture"] == row["mixture"] and sp["benchmark_version"] == version
+            and (sp["representation"] == row["representation"]
+                 or ident.get("entry_point") == f"residual_bench.baselines:{row['representation']}")
+            and not sp.get("hyperparameters") and (ident.get("representation_kwargs") or {}) == kwargs
+            and task in sp.get("eval_tasks", ()))
+
+
+def _from_curves(row, curve_runs, version, task, kwargs, checkpoint=None):
+    """``(checkpoint, per-run means)`` of the matching curve runs (module doc), or None."""
+    per = []     # per run: {checkpoint: [diff, ...]} on the task
+    for st, eps in curve_runs:
+        if not _curve_match(row, st, version, task, kwargs):
+            continue
+        by = {}
+        for e in eps:
+            if e["task"] == task:
+                by.setdefault(int(e["checkpoint"]), []).append(float(e["diff"]))
+        if by:
+            per.append(by)
+    if not per:
+        return None
+    if checkpoint is None:
+        reached = sorted({c for by in per for c in by}, reverse=True)
+        twice = [c for c in reached if sum(c in by for by in per) >= 2]
+        checkpoint = (twice or reached)[0]
+    means = [float(np.mean(by[checkpoint])) for by in per if checkpoint in by]
+    return (checkpoint, means) if means else None
+
+
+def reproduce(board_dir=None, *, budget=None, version=None, rows=None, curves_dir=None, checkpoint=None):
     """One dict per paper row: the paper's numbers beside ours (see the module doc).
 
     ``budget``: the budget whose runs count (default: for each row the largest
     of paper / standard / quick that has runs). ``version``: the benchmark
-    version (default: the latest)."""
+    version (default: the latest). ``curves_dir``: the learning curves a row
+    without board runs is read from (default ``<board_dir>/curves/<version>``;
+    not read when ``budget`` is given); ``checkpoint``: their training step
+    (default: per row, see the module doc). Each dict's ``source`` is
+    ``"board"``, ``"curves"`` (with ``steps``, the checkpoint) or None."""
     import residual_bench.benchmark as benchmark
 
     version = benchmark.normalize_version(version)
     board_dir = board_dir or data_dir("leaderboard")
     runs = _board_runs(board_dir)
+    if checkpoint is not None and (isinstance(checkpoint, bool) or not isinstance(checkpoint, int)
+                                   or checkpoint < 1):
+        raise ValueError(f"checkpoint must be a positive int (training steps), got {checkpoint!r}")
+    curve_runs = [] if budget is not None else curves.live_runs(
+        curves_dir or os.path.join(board_dir, "curves", version))
     out = []
     for r in rows if rows is not None else paper_rows():
         task = canonical_task(f"{r['env']}/{r['task']}", version)
@@ -91,14 +139,20 @@ def reproduce(board_dir=None, *, budget=None, version=None, rows=None):
                  and (row["identity"].get("representation_kwargs") or {}) == kwargs
                  and row["budget"] != "smoke" and (budget is None or row["budget"] == budget)]
         budgets = [b for b in BUDGET_ORDER if any(row["budget"] == b for row, _ in match)]
-        res = dict(r, task_id=task, budget=None, n=0, ours=None, sign_agrees=None)
+        res = dict(r, task_id=task, budget=None, n=0, ours=None, sign_agrees=None, source=None, steps=None)
         if budgets:
             b = budgets[0]
             per_run = [float(np.mean([e["return_residual"] - e["return_expert"] for e in eps if e["task"] == task]))
                        for row, eps in match if row["budget"] == b and any(e["task"] == task for e in eps)]
             if per_run:
                 s = summarize(per_run)
-                res.update(budget=b, n=s.n, ours=s.to_dict(),
+                res.update(budget=b, n=s.n, ours=s.to_dict(), source="board",
+                           sign_agrees=bool(np.sign(s.mean) == np.sign(r["mean"])))
+        if res["ours"] is None and curve_runs:
+            got = _from_curves(r, curve_runs, version, task, kwargs, checkpoint)
+            if got:
+                s = summarize(got[1])
+                res.update(n=s.n, ours=s.to_dict(), source="curves", steps=got[0],
                            sign_agrees=bool(np.sign(s.mean) == np.sign(r["mean"])))
         out.append(res)
     return out
@@ -108,12 +162,20 @@ def _fmt(x):
     return "—" if x is None or not np.isfinite(x) else f"{x:+.1f}"
 
 
+def _where(r):
+    if r.get("source") == "curves":
+        return f"curve, {r['steps']} steps"
+    return r["budget"]
+
+
 def render_reproduction(results, version):
     lines = [
         "# Reproduction: the paper's headline rows beside this benchmark", "",
         f"Benchmark version **{version}**. Our value: per training run the mean paired diff on the task, "
         "then mean ± SD and the 95% t-interval over runs (n = runs), from the board's shipped runs at the "
-        "largest budget that has them (smoke never counts). Made by `residual-bench reproduce`.", "",
+        "largest budget that has them (smoke never counts), else from the learning curves "
+        f"(`curves/{version}/`, the version's own recipe, at the largest checkpoint two runs reached; "
+        "the budget column then says `curve, N steps`). Made by `residual-bench reproduce`.", "",
         "Where our tasks differ from the paper's: the tasks are v2's (graded delay, coupled mismatch, "
         "recalibrated stress; `tasks/v2/CALIBRATION.md`), the experts are ours (`agents/experts/`), and "
         "the residual recipe is the version's `protocol.toml`.", "",
@@ -134,23 +196,25 @@ def render_reproduction(results, version):
             continue
         sd = "—" if not np.isfinite(o["sd"]) else f"{o['sd']:.1f}"
         lines.append(f"| {r['env']} {r['task']} | {label} ({r['mixture']}) | {paper} | {_fmt(o['mean'])} ± {sd} | "
-                     f"[{_fmt(o['ci95_low'])}, {_fmt(o['ci95_high'])}] | {o['n']} | {r['budget']} | "
+                     f"[{_fmt(o['ci95_low'])}, {_fmt(o['ci95_high'])}] | {o['n']} | {_where(r)} | "
                      f"{'yes' if r['sign_agrees'] else 'no'} |")
     lines += ["", f"{len(results) - missing} of {len(results)} rows measured."]
     if missing:
         lines.append("A row not measured yet needs its entry trained on its mixture at a non-smoke budget "
-                     "(`residual-bench baselines --budget quick --envs ENV --representations REP --mixtures MIX`).")
+                     "(`residual-bench baselines --budget quick --envs ENV --representations REP --mixtures MIX`), "
+                     "or learning curves that evaluate its task (`residual-bench curves --envs ENV "
+                     "--representations REP --mixture MIX --suites SUITE`).")
     return "\n".join(lines) + "\n"
 
 
-def write_reproduction(board_dir=None, *, budget=None, version=None):
+def write_reproduction(board_dir=None, *, budget=None, version=None, curves_dir=None, checkpoint=None):
     """Write ``REPRODUCTION.md`` in the board folder; returns ``(path, results)``."""
     import residual_bench.benchmark as benchmark
-    from residual_bench.agents import checkpoint
+    from residual_bench.agents.checkpoint import atomic_write
 
     version = benchmark.normalize_version(version)
     board_dir = board_dir or data_dir("leaderboard")
-    results = reproduce(board_dir, budget=budget, version=version)
+    results = reproduce(board_dir, budget=budget, version=version, curves_dir=curves_dir, checkpoint=checkpoint)
     path = os.path.join(board_dir, "REPRODUCTION.md")
-    checkpoint.atomic_write(path, render_reproduction(results, version))
+    atomic_write(path, render_reproduction(results, version))
     return path, results
