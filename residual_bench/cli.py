@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 
 def _cmd_tasks(args):
@@ -159,7 +160,12 @@ def _cmd_curves(args):
                                    version=args.version, eval_episodes=args.eval_episodes,
                                    suites=args.suites.split(","),
                                    hyperparameters=json.loads(args.hyperparameters or "{}"))
-        summary = curves.run_curves(specs, out, workers=args.workers)
+        deadline = None
+        if args.time_limit is not None:
+            if not args.time_limit > 0:
+                raise SystemExit(f"--time-limit must be a positive number of minutes, got {args.time_limit}")
+            deadline = time.time() + 60.0 * args.time_limit
+        summary = curves.run_curves(specs, out, workers=args.workers, deadline=deadline)
         print(summary)
     if args.verify:
         from residual_bench.protocol.verify import VerificationError
@@ -318,6 +324,9 @@ def build_parser():
     cv.add_argument("--suites", default="eval-fixed")
     cv.add_argument("--version", default=None)
     cv.add_argument("--workers", type=int, default=1)
+    cv.add_argument("--time-limit", type=float, default=None, metavar="MIN",
+                    help="begin no training segment that would not reach its next checkpoint within MIN "
+                         "minutes of now (a stopped run keeps its state and continues on the next call)")
     cv.add_argument("--hyperparameters", default=None,
                     help='JSON merged over each baseline\'s hyperparameters, e.g. '
                          '\'{"sac": {"critic_layer_norm": true}}\' or \'{"encoder": {"rg2d": "band"}}\'')

@@ -51,7 +51,7 @@ from residual_bench.agents import checkpoint
 from residual_bench.protocol import core, platform
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
-           "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs"]
+           "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -321,10 +321,47 @@ def _take_over(out, key, source, status, rows):
     shutil.rmtree(src_pol, ignore_errors=True)
 
 
-def run_curve(spec, out, log=print):
+class OutOfTime(Exception):
+    """A curve run stopped at a checkpoint because the next one would not be
+    reached before the deadline (its state is saved: the run continues from it)."""
+
+
+def _pace(out, spec):
+    """Seconds per training step (evaluation included) measured by the runs of
+    ``spec``'s env and representation under ``out``, or None before any ran."""
+    runs_dir = os.path.join(out, "runs")
+    if not os.path.isdir(runs_dir):
+        return None
+    rates = []
+    for name in sorted(os.listdir(runs_dir)):
+        if not name.endswith(".json"):
+            continue
+        with open(os.path.join(runs_dir, name)) as f:
+            sp = json.load(f)
+        if sp["spec"]["env"] != spec["env"] or sp["spec"]["representation"] != spec["representation"]:
+            continue
+        done = [str(c) for c in sp.get("checkpoints_done", ())]
+        if done:
+            last = done[-1]
+            wall = sp["train_wall_s"][last] + sum(sp.get("eval_wall_s", {}).get(c, 0.0) for c in done)
+            rates.append(wall / max(1, sp["steps"][last]))
+    return float(np.median(rates)) if rates else None
+
+
+def _check_deadline(deadline):
+    if deadline is not None and (isinstance(deadline, bool) or not isinstance(deadline, (int, float))
+                                 or not np.isfinite(deadline)):
+        raise ValueError(f"deadline must be a time.time() value in seconds, got {deadline!r}")
+
+
+def run_curve(spec, out, log=print, deadline=None):
     """Train one curve run, evaluating at each checkpoint; returns its status dict.
     Continues from a saved training state where there is one (see the module
-    docstring)."""
+    docstring). ``deadline`` (a ``time.time()`` value): after a checkpoint whose
+    state is saved, when the next checkpoint would not be reached by then at the
+    pace this run has kept so far, stop there (raises :class:`OutOfTime`; the
+    files are those of a run interrupted after that checkpoint)."""
+    _check_deadline(deadline)
     os.makedirs(os.path.join(out, "runs"), exist_ok=True)
     key = spec["run_key"]
     label = f"{spec['env']}/{spec['mixture']}/{spec['representation']}/seed{spec['seed']}"
@@ -390,6 +427,16 @@ def run_curve(spec, out, log=print):
 
     def on_state(state):
         _save_state(out, key, state, time.time() - t0 - eval_time[0])
+        n_done = len(status["checkpoints_done"])
+        if deadline is None or n_done >= len(spec["checkpoints"]):
+            return
+        steps = state["steps"]
+        pace = (time.time() - t0) / max(1, steps)        # wall s per step so far, evaluations included
+        need = pace * (spec["checkpoints"][n_done] - steps)
+        if time.time() + need > deadline:
+            raise OutOfTime(f"{label}: stopped at {steps} steps, its state saved; the next checkpoint "
+                            f"({spec['checkpoints'][n_done]}) needs ~{need / 60:.0f} min at this run's pace, "
+                            f"{max(0.0, deadline - time.time()) / 60:.0f} min are left")
 
     _, info, train_env = core.train_residual(spec, factory=factory, checkpoints=spec["checkpoints"],
                                              on_checkpoint=on_checkpoint, on_state=on_state, resume=resume)
@@ -423,34 +470,52 @@ def _claim(out, key):
     return None
 
 
-def _run_claimed(spec, out, log=print):
+def _run_claimed(spec, out, log=print, deadline=None):
     """Run ``spec`` unless it is complete by now ("complete") or another live
-    process holds its claim ("claimed"); "done" once run here."""
+    process holds its claim ("claimed"); "done" once run here; "out of time"
+    when ``deadline`` stopped it (or left no time to reach its first checkpoint
+    at the pace its env and representation have run at under ``out``)."""
     st = _status(out, spec["run_key"])    # another process may have finished it meanwhile
     if st is not None and st.get("complete"):
         return "complete"
+    if deadline is not None:
+        pace = _pace(out, spec)
+        have = int(max(st.get("steps", {}).values(), default=0)) if st else 0
+        nxt = [c for c in spec["checkpoints"] if c > have]
+        if pace is not None and nxt and time.time() + pace * (nxt[0] - have) > deadline:
+            log(f"[curves] not started: {spec['env']}/{spec['representation']}/seed{spec['seed']} would reach "
+                f"{nxt[0]} steps in ~{pace * (nxt[0] - have) / 60:.0f} min, "
+                f"{max(0.0, deadline - time.time()) / 60:.0f} min are left")
+            return "out of time"
     lock = _claim(out, spec["run_key"])
     if lock is None:
         return "claimed"
     try:
-        run_curve(spec, out, log)
+        run_curve(spec, out, log, deadline=deadline)
         return "done"
+    except OutOfTime as e:
+        log(f"[curves] {e}")
+        return "out of time"
     finally:
         os.unlink(lock)
 
 
 def _run_one(args):
-    spec, out = args
+    spec, out, deadline = args
     from residual_bench import _quiet  # noqa: F401  (headless defaults in a fresh process)
 
-    return _run_claimed(spec, out)
+    return _run_claimed(spec, out, deadline=deadline)
 
 
-def run_curves(specs, out, log=print, workers=1):
+def run_curves(specs, out, log=print, workers=1, deadline=None):
     """Run the curve specs not yet complete in ``out`` (``workers`` processes);
-    returns ``{"done": n, "skipped": n, "failed": [(label, error)]}``."""
+    returns ``{"done": n, "skipped": n, "out_of_time": n, "failed": [(label, error)]}``.
+    ``deadline`` (a ``time.time()`` value, e.g. the end of a session or of a
+    cluster job): no training segment is begun that would not reach its next
+    checkpoint by then (:func:`run_curve`); a run stopped so keeps its state."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive int, got {workers!r}")
+    _check_deadline(deadline)
     todo, skipped = [], 0
     for spec in specs:
         st = _status(out, spec["run_key"])
@@ -459,32 +524,36 @@ def run_curves(specs, out, log=print, workers=1):
         else:
             todo.append(spec)
     log(f"[curves] {len(todo)} run(s) to do, {skipped} already complete in {out}")
-    summary = {"done": 0, "skipped": skipped, "failed": []}
+    summary = {"done": 0, "skipped": skipped, "out_of_time": 0, "failed": []}
     label = lambda s: f"{s['env']}/{s['mixture']}/{s['representation']}/seed{s['seed']}"  # noqa: E731
     if workers == 1:
         for spec in todo:
             try:
-                outcome = _run_claimed(spec, out, log)
+                outcome = _run_claimed(spec, out, log, deadline=deadline)
             except Exception as e:  # noqa: BLE001 -- one failed run must not end the sweep
                 summary["failed"].append((label(spec), f"{type(e).__name__}: {e}"))
                 log(f"[curves] {label(spec)} failed: {type(e).__name__}: {e}")
                 continue
             if outcome == "claimed":
                 log(f"[curves] {label(spec)} is being run by another process; skipped")
-            summary["done" if outcome == "done" else "skipped"] += 1
+            summary[{"done": "done", "out of time": "out_of_time"}.get(outcome, "skipped")] += 1
         return summary
     import concurrent.futures
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        futures = {pool.submit(_run_one, (spec, out)): spec for spec in todo}
+        futures = {pool.submit(_run_one, (spec, out, deadline)): spec for spec in todo}
         for fut in concurrent.futures.as_completed(futures):
             spec = futures[fut]
             try:
-                fut.result()
-                summary["done"] += 1
-                log(f"[curves] {label(spec)} complete")
+                outcome = fut.result()
+                if outcome == "out of time":
+                    summary["out_of_time"] += 1
+                    log(f"[curves] {label(spec)} stopped or not started: out of time")
+                    continue
+                summary["done" if outcome == "done" else "skipped"] += 1
+                log(f"[curves] {label(spec)} {'complete' if outcome == 'done' else outcome}")
             except Exception as e:  # noqa: BLE001
                 summary["failed"].append((label(spec), f"{type(e).__name__}: {e}"))
                 log(f"[curves] {label(spec)} failed: {type(e).__name__}: {e}")
