@@ -6,3 +6,34 @@ os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_
 import warnings
 
 warnings.filterwarnings("ignore", message=".*DISPLAY.*")
+
+
+import json  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+def _write_curve_run(runs_dir, key, rep, seed, diffs_by_checkpoint, *, mixture="train-mixed",
+                     hyperparameters=None, tasks=("hopper/nonlinear-v2",), env="hopper"):
+    """A curve run's files as ``residual-bench curves`` writes them (runs/<key>.json + .csv)."""
+    spec = {"benchmark_version": "v2", "env": env, "mixture": mixture, "representation": rep, "seed": seed,
+            "hyperparameters": hyperparameters or {}, "eval_tasks": list(tasks),
+            "checkpoints": sorted(diffs_by_checkpoint)}
+    cps = sorted(diffs_by_checkpoint)
+    (runs_dir / f"{key}.json").write_text(json.dumps({
+        "spec": spec, "checkpoints_done": cps, "steps": {str(c): c for c in cps},
+        "train_wall_s": {str(c): c / 100 for c in cps}}))
+    lines = ["benchmark_version,env,mixture,representation,seed,checkpoint,steps,task,eval_seed,"
+             "return_residual,return_expert,diff,run_key"]
+    for cp, diffs in diffs_by_checkpoint.items():
+        for task in tasks:
+            for i, d in enumerate(diffs):
+                lines.append(f"v2,{env},{mixture},{rep},{seed},{cp},{cp},{task},{10000 + i},{1000 + d},1000,{d},{key}")
+    (runs_dir / f"{key}.csv").write_text("\n".join(lines) + "\n")
+
+
+@pytest.fixture
+def write_curve_run():
+    """``write_curve_run(runs_dir, key, rep, seed, {checkpoint: [diff, ...]}, ...)``: a curve
+    run's files as ``residual-bench curves`` writes them, without training."""
+    return _write_curve_run

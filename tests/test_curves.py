@@ -283,3 +283,20 @@ def test_collect_counts_one_training_once_when_a_longer_rerun_of_it_is_there(tmp
     summary = {s["checkpoint"]: s for s in curves.collect(str(out))}
     assert summary[25000]["runs"] == 2 and summary[100000]["runs"] == 2 and summary[200000]["runs"] == 1
     assert summary[25000]["episodes"] == 2 * len(short["eval_tasks"])
+
+
+def test_the_summary_and_the_rule_pool_the_fixed_suite_only_and_a_seed_counts_once(tmp_path, write_curve_run):
+    runs = tmp_path / "c" / "runs"
+    runs.mkdir(parents=True)
+    # a run that also evaluated a ramp task (for a paper row): the ramp episodes are reported per task only
+    write_curve_run(runs, "k0", "raw", 0, {100: [10.0, 30.0]},
+                    tasks=("hopper/clean-v2", "hopper/mismatch-v2", "hopper/ramp-mismatch-v2"))
+    (row,) = curves.collect(str(tmp_path / "c"))
+    assert row["episodes"] == 4 and float(row["mean_diff"]) == pytest.approx(20.0)      # 2 fixed tasks x 2
+    md = (tmp_path / "c" / "BUDGETS.md").read_text()
+    assert "hopper/ramp-mismatch-v2" in md
+    assert curves.fixed_suite([{"benchmark_version": "v2", "task": "hopper/ramp-mismatch-v2"}]) == []
+    # the same seed again under another identity (here: other evaluation tasks) would count one training twice
+    write_curve_run(runs, "k1", "raw", 0, {100: [99.0]}, tasks=("hopper/clean-v2",))
+    with pytest.raises(ValueError, match="one training seed would be counted twice.*hopper/train-mixed/raw/0"):
+        curves.collect(str(tmp_path / "c"))

@@ -116,24 +116,9 @@ def test_the_safe_mix_baselines_train_on_safe_mix_and_count_for_their_representa
     assert row["n"] == 2 and row["ours"]["mean"] == pytest.approx(5.0)
 
 
-def _curve_run(runs_dir, key, rep, seed, diffs_by_checkpoint, *, mixture="train-mixed", hyperparameters=None,
-               tasks=("hopper/nonlinear-v2",), env="hopper"):
-    """A curve run's files as ``residual-bench curves`` writes them (runs/<key>.json + .csv)."""
-    spec = {"benchmark_version": "v2", "env": env, "mixture": mixture, "representation": rep, "seed": seed,
-            "hyperparameters": hyperparameters or {}, "eval_tasks": list(tasks),
-            "checkpoints": sorted(diffs_by_checkpoint)}
-    (runs_dir / f"{key}.json").write_text(json.dumps({"spec": spec, "checkpoints_done": sorted(diffs_by_checkpoint)}))
-    lines = ["benchmark_version,env,mixture,representation,seed,checkpoint,steps,task,eval_seed,"
-             "return_residual,return_expert,diff,run_key"]
-    for cp, diffs in diffs_by_checkpoint.items():
-        for task in tasks:
-            for i, d in enumerate(diffs):
-                lines.append(f"v2,{env},{mixture},{rep},{seed},{cp},{cp},{task},{10000 + i},{1000 + d},1000,{d},{key}")
-    (runs_dir / f"{key}.csv").write_text("\n".join(lines) + "\n")
-
-
 @pytest.fixture
-def curves_board(board):
+def curves_board(board, write_curve_run):
+    _curve_run = write_curve_run
     runs = board / "curves" / "v2" / "runs"
     runs.mkdir(parents=True)
     # phase_rg: seeds 0 and 1 reached 100k, seed 2 only 50k -> the row reads 100k, n = 2
@@ -178,12 +163,12 @@ def test_curves_are_not_read_when_a_budget_is_asked_for_and_bad_checkpoints_are_
     assert row["ours"] is None
 
 
-def test_the_cli_writes_curve_rows_into_reproduction_md(curves_board):
+def test_the_cli_writes_curve_rows_into_reproduction_md(curves_board, write_curve_run):
     from residual_bench.cli import main
 
     runs = curves_board / "curves" / "v2" / "runs"
     for seed, d in ((0, 50.0), (1, 150.0)):      # the shipped rows' hopper ramp-mismatch phase_rg row
-        _curve_run(runs, f"r{seed}", "phase_rg", 10 + seed, {50000: [d], 100000: [-1.0]},
+        write_curve_run(runs, f"r{seed}", "phase_rg", 10 + seed, {50000: [d], 100000: [-1.0]},
                    tasks=("hopper/ramp-mismatch-v2",))
     assert main(["reproduce", "--out", str(curves_board), "--checkpoint", "50000"]) == 0
     md = (curves_board / "REPRODUCTION.md").read_text()

@@ -26,9 +26,11 @@ checkpoints are part of its key. Files, under ``out`` (default
   trains only the new steps, bit for bit as a run never stopped. Without a
   state a run starts from zero;
 * ``curves.csv`` (every paired episode of every run) and ``summary.csv`` (per
-  env / mixture / representation / checkpoint: runs, episodes, mean diff, SD,
-  95% t-interval over the paired episodes, SD of the per-run means), and one
-  ``curve_<env>.png`` per env -- written by :func:`collect`.
+  env / mixture / representation / checkpoint, on the fixed suite: runs,
+  episodes, mean diff, SD, 95% t-interval over the paired episodes, SD of the
+  per-run means), and one ``curve_<env>.png`` per env -- written by
+  :func:`collect`. Tasks of other suites a run evaluated (``--suites``) are in
+  ``curves.csv`` and ``BUDGETS.md``'s per-task table only.
 """
 
 from __future__ import annotations
@@ -51,7 +53,8 @@ from residual_bench.agents import checkpoint
 from residual_bench.protocol import core, platform
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
-           "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime"]
+           "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
+           "fixed_suite"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -732,6 +735,18 @@ def _run_means(reps, rep, c):
     return np.array([np.mean(v) for v in by_run.values()])
 
 
+def fixed_suite(rows):
+    """The rows on their version's fixed suite (``eval-fixed``): what the summary,
+    the plots and the budget rule pool. A run may evaluate more suites (e.g. for
+    the paper's ramp and switch rows); those tasks are reported per task only."""
+    from residual_bench.registry import suite
+
+    keep = {}
+    for v in {r["benchmark_version"] for r in rows}:
+        keep[v] = set(suite(f"{v}/eval-fixed"))
+    return [r for r in rows if r["task"] in keep[r["benchmark_version"]]]
+
+
 def per_task(rows):
     """Mean diff per (env, mixture, checkpoint, task, representation) with its episode
     and run counts: where a representation wins or loses inside the suite."""
@@ -884,13 +899,23 @@ def collect(out):
         raise ValueError(f"{out}: runs of one representation under different hyperparameters would be pooled: "
                          f"{ {'/'.join(k): sorted(v) for k, v in mixed.items()} }; keep each recipe in its own "
                          f"--out folder")
+    twice = {}
+    for key, st in statuses.items():
+        sp = st["spec"]
+        twice.setdefault((sp["env"], sp["mixture"], sp["representation"], sp.get("seed")), []).append(key)
+    twice = {k: v for k, v in twice.items() if len(v) > 1}
+    if twice:
+        raise ValueError(f"{out}: one training seed would be counted twice (runs of the same env, mixture, "
+                         f"representation and seed whose identities differ, e.g. in their evaluation tasks): "
+                         f"{ {'/'.join(map(str, k)): sorted(v) for k, v in twice.items()} }; keep one of each")
     rows.sort(key=lambda r: (r["env"], r["mixture"], r["representation"], int(r["seed"]),
                              int(r["checkpoint"]), r["task"], int(r["eval_seed"])))
     _write_csv(os.path.join(out, "curves.csv"), EPISODE_COLUMNS, rows)
-    summary = _summaries(rows, statuses)
+    fixed = fixed_suite(rows)
+    summary = _summaries(fixed, statuses)
     _write_csv(os.path.join(out, "summary.csv"), SUMMARY_COLUMNS, summary)
     for env in sorted({r["env"] for r in summary}):
         _plot(summary, env, os.path.join(out, f"curve_{env}.png"))
     checkpoint.atomic_write(os.path.join(out, "BUDGETS.md"),
-                            _budgets_md(budget_rule(rows)) + "\n" + _per_task_md(rows) + "\n" + _costs_md(summary))
+                            _budgets_md(budget_rule(fixed)) + "\n" + _per_task_md(rows) + "\n" + _costs_md(summary))
     return summary
