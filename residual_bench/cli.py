@@ -231,6 +231,17 @@ def _cmd_reproduce(args):
     return 0
 
 
+def _cmd_recipe(args):
+    from residual_bench.protocol import curves, recipe
+
+    base = args.base or curves.default_out(args.version)
+    probes = args.probes.split(",") if args.probes else None
+    path, result = recipe.write_recipe(base, probes, args.out)
+    print(f"wrote {path}: {len(result['pairs'])} paired checkpoint(s), {len(result['unpaired'])} probe run(s) "
+          f"without a plain twin")
+    return 0
+
+
 def _cmd_board(args):
     from residual_bench.protocol import api
 
@@ -345,6 +356,15 @@ def build_parser():
                     help="allowed |re-run - stored| return (default 0: exact, same platform)")
     vf.add_argument("--submission", default=None, help="a third-party entry's submission folder")
     vf.set_defaults(func=_cmd_verify)
+    rc = sub.add_parser("recipe", help="recipe probes beside the plain recipe, seed by seed "
+                        "(leaderboard/curves/RECIPE.md)")
+    rc.add_argument("--base", default=None, help="the plain recipe's curves (default leaderboard/curves/<version>)")
+    rc.add_argument("--probes", default=None,
+                    help="comma-separated probe curve folders (default: every folder beside --base whose runs "
+                         "have hyperparameters)")
+    rc.add_argument("--out", default=None, help="default <base>/../RECIPE.md")
+    rc.add_argument("--version", default=None)
+    rc.set_defaults(func=_cmd_recipe)
     rp = sub.add_parser("reproduce", help="the paper's headline rows beside this benchmark's values "
                         "(leaderboard/REPRODUCTION.md)")
     rp.add_argument("--out", default=None, help="board folder (default ./leaderboard)")
