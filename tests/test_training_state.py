@@ -159,29 +159,21 @@ def test_curve_runs_continue_from_their_state_when_interrupted_or_extended(tmp_p
     assert any("continues from its training state" in m for m in logs)
     assert _episodes(out, fresh["run_key"]) == want
 
-
-def test_a_time_limit_stops_a_curve_run_at_a_checkpoint_and_the_next_call_continues_it(tmp_path):
-    import json
+    # a time limit stops it after a checkpoint (no pace known yet, so it starts; after 300 steps the
+    # other 1200 cannot be done in time); once the pace is known a call with too little time begins nothing;
+    # without a limit it continues from its state, as if never stopped
     import time
 
-    fresh = _tiny_curve([300, 1500])
-    curves.run_curves([fresh], str(tmp_path / "fresh"), log=lambda m: None)
-    want = _episodes(tmp_path / "fresh", fresh["run_key"])
-
     out, logs = str(tmp_path / "limited"), []
-    # no pace is known yet, so the run starts; after 300 steps the other 1200 cannot be done in time
     got = curves.run_curves([fresh], out, log=logs.append, deadline=time.time() + 1.0)
     assert got == {"done": 0, "skipped": 0, "out_of_time": 1, "failed": []}
     assert any("stopped at" in m and "its state saved" in m and "(1500) needs" in m for m in logs)
     status = json.load(open(f"{out}/runs/{fresh['run_key']}.json"))
     assert status["checkpoints_done"] == [300] and not status["complete"]
-    # now the pace is known: a call with too little time left begins nothing
     logs = []
     got = curves.run_curves([fresh], out, log=logs.append, deadline=time.time() + 0.5)
     assert got["out_of_time"] == 1 and any("not started" in m for m in logs)
-    # without a limit it continues from its state, as if never stopped
     assert curves.run_curves([fresh], out, log=logs.append)["done"] == 1
-    assert any("continues from its training state" in m for m in logs)
     assert _episodes(out, fresh["run_key"]) == want
     with pytest.raises(ValueError, match="deadline must be a time.time\\(\\) value in seconds, got '18:30'"):
         curves.run_curves([fresh], out, deadline="18:30")
