@@ -231,6 +231,20 @@ def _cmd_reproduce(args):
     return 0
 
 
+def _cmd_curves_eval(args):
+    from residual_bench.protocol import curve_evals, curves
+
+    out = args.out or curves.default_out(args.version)
+    split = lambda v: v.split(",") if v else None  # noqa: E731
+    cps = [int(c) for c in args.checkpoints.split(",")] if args.checkpoints else None
+    got = curve_evals.evaluate_more(out, args.suites.split(","), checkpoints=cps, envs=split(args.envs),
+                                    representations=split(args.representations))
+    curves.collect(out)
+    print(f"evaluated {got['runs']} run checkpoint(s) on more tasks: {got['episodes']} paired episodes added "
+          f"under {out}/evals/; per-task tables in {out}/BUDGETS.md")
+    return 0
+
+
 def _cmd_recipe(args):
     from residual_bench.protocol import curves, recipe
 
@@ -324,6 +338,15 @@ def build_parser():
                           "seeds the tables were tuned on beyond the tuning seeds measured")
     cal.add_argument("--workers", type=int, default=1, help="measure the envs in this many processes")
     cal.set_defaults(func=_cmd_calibrate)
+    ce = sub.add_parser("curves-eval", help="evaluate finished curve runs' shipped checkpoint policies on more "
+                        "suites (e.g. eval-ramp,eval-switch), without training again")
+    ce.add_argument("--suites", required=True, help="comma-separated, e.g. eval-ramp,eval-switch")
+    ce.add_argument("--out", default=None, help="the curve folder (default leaderboard/curves/<version>)")
+    ce.add_argument("--envs", default=None, help="only these envs (default all)")
+    ce.add_argument("--representations", default=None, help="only these (default all)")
+    ce.add_argument("--checkpoints", default=None, help="at these checkpoints (default each run's last)")
+    ce.add_argument("--version", default=None)
+    ce.set_defaults(func=_cmd_curves_eval)
     cv = sub.add_parser("curves", help="learning curves: paired diff vs training steps, evaluated "
                         "during training, for built-in baselines")
     cv.add_argument("--envs", default="hopper")

@@ -54,7 +54,7 @@ from residual_bench.protocol import core, platform
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
            "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
-           "fixed_suite"]
+           "fixed_suite", "extras", "extra_paths", "run_row"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -207,16 +207,37 @@ def _live_statuses(out):
     return {k: st for k, st in statuses.items() if k in keep}
 
 
+#: evaluations of a run's shipped checkpoint policies on tasks it did not evaluate while
+#: training (``protocol.curve_evals``): ``evals/<key>.json`` + ``evals/<key>.csv``
+EXTRA_DIR = "evals"
+
+
+def extra_paths(out, key):
+    return (os.path.join(out, EXTRA_DIR, f"{key}.json"), os.path.join(out, EXTRA_DIR, f"{key}.csv"))
+
+
+def extras(out, key):
+    """``(status, rows)`` of run ``key``'s later evaluations (``status["evaluations"]``:
+    one entry per checkpoint and task set, with its platform), or ``(None, [])``."""
+    js, cs = extra_paths(out, key)
+    if not os.path.exists(js):
+        return None, []
+    with open(js) as f:
+        status = json.load(f)
+    return status, (_read_csv(cs) if os.path.exists(cs) else [])
+
+
 def live_runs(out):
     """``[(status, episode rows)]`` of the runs under ``out`` that count (one per
-    training lineage, as :func:`collect` pools them); ``[]`` where ``out`` has no runs."""
+    training lineage, as :func:`collect` pools them), the rows of their later
+    evaluations (:func:`extras`) included; ``[]`` where ``out`` has no runs."""
     runs_dir = os.path.join(out, "runs")
     if not os.path.isdir(runs_dir):
         return []
     out_runs = []
     for key, st in sorted(_live_statuses(out).items()):
         path = os.path.join(runs_dir, f"{key}.csv")
-        out_runs.append((st, _read_csv(path) if os.path.exists(path) else []))
+        out_runs.append((st, (_read_csv(path) if os.path.exists(path) else []) + extras(out, key)[1]))
     return out_runs
 
 
@@ -567,6 +588,20 @@ def run_curves(specs, out, log=print, workers=1, deadline=None):
 CSV_ROUNDING = 0.5e-4
 
 
+def run_row(key, spec):
+    """``(row, spec, factory)`` a curve run's policy is rebuilt and re-run from (as
+    ``protocol.verify`` does for board runs), after checking that the installed
+    task tables and expert are the run's (``verify.VerificationError`` if not)."""
+    from residual_bench.protocol import verify as V
+
+    row = {"run_id": key, "identity": spec["identity"], "seed": spec["seed"], "env": spec["env"],
+           "entry": spec["entry"], "representation": spec["representation"],
+           "benchmark_version": spec["benchmark_version"]}
+    V.check_installed(row)
+    rspec = V.spec_of(row, V.submission_folder(row))
+    return row, rspec, core.entry_point(rspec)
+
+
 def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
     """Re-run a seeded sample of each curve run's paired episodes, at every
     checkpoint it finished, with the policy shipped for that checkpoint.
@@ -597,12 +632,7 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
         spec = status["spec"]
         if run_key(spec) != key:
             raise V.VerificationError(f"curve run {key}: its spec does not hash to its key (edited identity?)")
-        row = {"run_id": key, "identity": spec["identity"], "seed": spec["seed"], "env": spec["env"],
-               "entry": spec["entry"], "representation": spec["representation"],
-               "benchmark_version": spec["benchmark_version"]}
-        V.check_installed(row)
-        rspec = V.spec_of(row, V.submission_folder(row))
-        factory = core.entry_point(rspec)
+        row, rspec, factory = run_row(key, spec)
         rows = _read_csv(os.path.join(runs_dir, f"{key}.csv"))
         n_other = 0
         for cp in status["checkpoints_done"]:
@@ -632,6 +662,33 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
                 n_eps += 1
             n_cps += 1
             n_other += elsewhere is not None
+        ext, ext_rows = extras(out, key)
+        for ev in (ext or {}).get("evaluations", []):
+            cp = int(ev["checkpoint"])
+            if ev.get("policy_sha256") != status["policy_sha256"].get(str(cp)):
+                raise V.VerificationError(f"curve run {key} @ {cp}: its later evaluation on {ev['tasks']} names "
+                                          f"policy {ev.get('policy_sha256')}, the run's is "
+                                          f"{status['policy_sha256'].get(str(cp))}")
+            with open(os.path.join(out, "policies", key, f"{cp}.msgpack"), "rb") as f:
+                policy = f.read()
+            elsewhere = platform.difference(ev.get("platform"))
+            eps = [r for r in ext_rows if int(r["checkpoint"]) == cp and r["task"] in ev["tasks"]]
+            if not eps:
+                raise V.VerificationError(f"curve run {key} @ {cp}: its later evaluation on {ev['tasks']} has "
+                                          "no episodes")
+            actor = None
+            for i in sorted(rng.choice(len(eps), min(sample, len(eps)), replace=False)):
+                ep = eps[int(i)]
+                if actor is None:
+                    actor = V.residual_actor(row, policy, rspec, factory, ep["task"], int(ep["eval_seed"]))
+                where = f"curve run {key} ({spec['representation']} seed {spec['seed']}) @ {cp}, later evaluation:"
+                dev = V.rerun_paired(where, row, rspec, factory, actor, ep, tolerance + CSV_ROUNDING,
+                                     strict=elsewhere is None)
+                if elsewhere is None:
+                    worst = max(worst, dev)
+                else:
+                    V.count_elsewhere(other, dev, tolerance + CSV_ROUNDING, elsewhere)
+                n_eps += 1
         other["checkpoints"] += n_other
         n_runs += 1
         done = len(status["checkpoints_done"])
@@ -888,6 +945,7 @@ def collect(out):
         path = os.path.join(runs_dir, f"{key}.csv")
         if os.path.exists(path):
             rows += _read_csv(path)
+        rows += extras(out, key)[1]        # later evaluations on other tasks (per-task tables only)
     # one folder, one recipe: runs of one representation under other hyperparameters are never pooled
     hps = {}
     for key, st in statuses.items():

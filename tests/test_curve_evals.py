@@ -1,0 +1,68 @@
+"""Later evaluations of curve runs: a shipped checkpoint policy evaluated afterwards on
+more tasks gives the episodes the run would have had from evaluating them while training."""
+
+import csv
+import json
+
+import pytest
+
+from residual_bench.protocol import core, curve_evals, curves
+from residual_bench.protocol.verify import VerificationError
+
+
+def _tiny(tasks):
+    (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [300], eval_episodes=1)
+    spec = dict(spec, eval_tasks=list(tasks))
+    spec["hyperparameters"] = dict(spec["hyperparameters"],
+                                   sac={"min_replay_size": 200, "batch_size": 16, "hidden_sizes": [16, 16]})
+    spec["identity"] = core.run_identity(spec)
+    spec["run_key"] = curves.run_key(spec)
+    return spec
+
+
+def _rows(path):
+    with open(path) as f:
+        return {(r["checkpoint"], r["task"], r["eval_seed"]): (r["return_residual"], r["return_expert"])
+                for r in csv.DictReader(f)}
+
+
+def test_a_later_evaluation_equals_evaluating_while_training_and_is_verified(tmp_path):
+    from residual_bench.registry import suite
+
+    fixed = [t for t in suite("v2/eval-fixed") if t.startswith("hopper/")]
+    # the same training, once evaluated on the whole fixed suite while training, once on one task
+    full, one = _tiny(fixed), _tiny(["hopper/mismatch-v2"])
+    curves.run_curves([full], str(tmp_path / "full"), log=lambda m: None)
+    out = str(tmp_path / "one")
+    curves.run_curves([one], out, log=lambda m: None)
+    logs = []
+    got = curve_evals.evaluate_more(out, ["eval-fixed"], log=logs.append)
+    assert got == {"runs": 1, "episodes": len(fixed) - 1}          # mismatch was there already
+    later = _rows(f"{out}/evals/{one['run_key']}.csv")
+    during = _rows(f"{tmp_path}/full/runs/{full['run_key']}.csv")
+    assert later and all(later[k] == during[k] for k in later)        # bit for bit, to the CSV's digits
+    status = json.loads(open(f"{out}/evals/{one['run_key']}.json").read())
+    (ev,) = status["evaluations"]
+    assert ev["checkpoint"] == 300 and sorted(ev["tasks"]) == sorted(set(fixed) - {"hopper/mismatch-v2"})
+    assert ev["platform"] and ev["policy_sha256"]
+    # nothing twice; the readers see the new episodes
+    assert curve_evals.evaluate_more(out, ["eval-fixed"], log=logs.append) == {"runs": 0, "episodes": 0}
+    ((_, rows),) = curves.live_runs(out)
+    assert {r["task"] for r in rows} == set(fixed)
+    rep = curves.verify_curves(out, sample=2, log=lambda m: None)
+    assert rep["episodes"] == 1 + 2                                   # the run's own 1 (of 1) + 2 later ones
+    # a tampered later episode fails, naming it
+    path = f"{out}/evals/{one['run_key']}.csv"
+    text = open(path).read().splitlines()
+    cells = text[1].split(",")
+    cells[9] = f"{float(cells[9]) + 5:.4f}"
+    open(path, "w").write("\n".join([text[0], ",".join(cells)] + text[2:]) + "\n")
+    with pytest.raises(VerificationError, match="later evaluation"):
+        curves.verify_curves(out, sample=len(fixed), log=lambda m: None)
+
+
+def test_bad_arguments_are_named(tmp_path):
+    with pytest.raises(ValueError, match="no curve runs under"):
+        curve_evals.evaluate_more(str(tmp_path), ["eval-ramp"])
+    with pytest.raises(ValueError, match="suites must be a non-empty list"):
+        curve_evals.evaluate_more(str(tmp_path), "eval-ramp")
