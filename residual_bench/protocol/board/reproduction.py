@@ -12,7 +12,8 @@ Where the board has no such runs at a non-smoke budget, the value comes from
 the learning curves (``curves/<version>/`` in the board folder, made by
 ``residual-bench curves``): the curve runs of the same representation, env and
 mixture under the version's own recipe (no ``--hyperparameters``) that
-evaluated the row's task, at one checkpoint -- the largest that at least two
+have episodes on the row's task (evaluated while training, or later by
+``residual-bench curves-eval``), at one checkpoint -- the largest that at least two
 of them reached (else the largest any reached) -- with the same per-run
 statistics. A row with neither says what is missing.
 """
@@ -77,21 +78,20 @@ def _board_runs(board_dir):
     return out
 
 
-def _curve_match(row, st, version, task, kwargs):
+def _curve_match(row, st, version, kwargs):
     sp = st["spec"]
     ident = sp.get("identity") or {}
     return (sp["env"] == row["env"] and sp["mixture"] == row["mixture"] and sp["benchmark_version"] == version
             and (sp["representation"] == row["representation"]
                  or ident.get("entry_point") == f"residual_bench.baselines:{row['representation']}")
-            and not sp.get("hyperparameters") and (ident.get("representation_kwargs") or {}) == kwargs
-            and task in sp.get("eval_tasks", ()))
+            and not sp.get("hyperparameters") and (ident.get("representation_kwargs") or {}) == kwargs)
 
 
 def _from_curves(row, curve_runs, version, task, kwargs, checkpoint=None):
     """``(checkpoint, per-run means)`` of the matching curve runs (module doc), or None."""
     per = []     # per run: {checkpoint: [diff, ...]} on the task
     for st, eps in curve_runs:
-        if not _curve_match(row, st, version, task, kwargs):
+        if not _curve_match(row, st, version, kwargs):
             continue
         by = {}
         for e in eps:
