@@ -175,3 +175,23 @@ def test_the_cli_writes_curve_rows_into_reproduction_md(curves_board, write_curv
     assert "| hopper nonlinear | action_rg2d_seq (train-mixed) | +103.7 ± 77.6 | +40.0 ± 20.0 |" in md
     assert "| hopper ramp-mismatch | phase_rg (train-mixed) | +305.2 ± 446.1 | +100.0 ± 70.7 |" in md
     assert "| 2 | curve, 50000 steps | yes |" in md and "3 of 13 rows measured." in md   # + phase_action_rg keep=12 (board)
+
+
+def test_episodes_of_a_later_evaluation_count_for_a_row(tmp_path, write_curve_run):
+    """A curve run evaluated later on the row's task (``curves-eval``: ``evals/<key>.*``) counts."""
+    runs = tmp_path / "curves" / "v2" / "runs"
+    runs.mkdir(parents=True)
+    evals = runs.parent / "evals"
+    evals.mkdir()
+    for seed, d in ((0, 10.0), (1, 30.0)):
+        key = f"e{seed}"
+        write_curve_run(runs, key, "phase_rg", seed, {100: [0.0]}, tasks=("hopper/clean-v2",))
+        (evals / f"{key}.json").write_text(json.dumps({"run_key": key, "evaluations": [
+            {"checkpoint": 100, "tasks": ["hopper/ramp-mismatch-v2"]}]}))
+        (evals / f"{key}.csv").write_text(
+            "benchmark_version,env,mixture,representation,seed,checkpoint,steps,task,eval_seed,"
+            "return_residual,return_expert,diff,run_key\n"
+            f"v2,hopper,train-mixed,phase_rg,{seed},100,100,hopper/ramp-mismatch-v2,10000,{1000 + d},1000,{d},{key}\n")
+    row = dict(CURVE_ROW, task="ramp-mismatch")
+    (got,) = reproduce(str(tmp_path), rows=[row], version="v2")
+    assert got["source"] == "curves" and got["n"] == 2 and got["ours"]["mean"] == pytest.approx(20.0)
