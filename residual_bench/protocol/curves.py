@@ -352,24 +352,29 @@ class OutOfTime(Exception):
 
 def _pace(out, spec):
     """Seconds per training step (evaluation included) measured by the runs of
-    ``spec``'s env and representation under ``out``, or None before any ran."""
+    ``spec``'s env and representation under ``out``; before any ran, the fastest
+    of its env's other representations (a lower bound: richer representations
+    cost more); None when its env has no run yet."""
     runs_dir = os.path.join(out, "runs")
     if not os.path.isdir(runs_dir):
         return None
-    rates = []
+    same, env = [], []
     for name in sorted(os.listdir(runs_dir)):
         if not name.endswith(".json"):
             continue
         with open(os.path.join(runs_dir, name)) as f:
             sp = json.load(f)
-        if sp["spec"]["env"] != spec["env"] or sp["spec"]["representation"] != spec["representation"]:
+        if sp["spec"]["env"] != spec["env"]:
             continue
         done = [str(c) for c in sp.get("checkpoints_done", ())]
         if done:
             last = done[-1]
             wall = sp["train_wall_s"][last] + sum(sp.get("eval_wall_s", {}).get(c, 0.0) for c in done)
-            rates.append(wall / max(1, sp["steps"][last]))
-    return float(np.median(rates)) if rates else None
+            rate = wall / max(1, sp["steps"][last])
+            (same if sp["spec"]["representation"] == spec["representation"] else env).append(rate)
+    if same:
+        return float(np.median(same))
+    return float(min(env)) if env else None
 
 
 def _check_deadline(deadline):
@@ -497,8 +502,8 @@ def _claim(out, key):
 def _run_claimed(spec, out, log=print, deadline=None):
     """Run ``spec`` unless it is complete by now ("complete") or another live
     process holds its claim ("claimed"); "done" once run here; "out of time"
-    when ``deadline`` stopped it (or left no time to reach its first checkpoint
-    at the pace its env and representation have run at under ``out``)."""
+    when ``deadline`` stopped it (or left no time to reach its next checkpoint
+    at the pace :func:`_pace` measures under ``out``)."""
     st = _status(out, spec["run_key"])    # another process may have finished it meanwhile
     if st is not None and st.get("complete"):
         return "complete"
