@@ -300,3 +300,22 @@ def test_the_summary_and_the_rule_pool_the_fixed_suite_only_and_a_seed_counts_on
     write_curve_run(runs, "k1", "raw", 0, {100: [99.0]}, tasks=("hopper/clean-v2",))
     with pytest.raises(ValueError, match="one training seed would be counted twice.*hopper/train-mixed/raw/0"):
         curves.collect(str(tmp_path / "c"))
+
+
+def test_the_task_heatmap_reads_each_representation_at_the_largest_checkpoint_two_runs_reached(
+        tmp_path, write_curve_run):
+    runs = tmp_path / "c" / "runs"
+    runs.mkdir(parents=True)
+    tasks = ("hopper/clean-v2", "hopper/ramp-mismatch-v2")
+    write_curve_run(runs, "r0", "raw", 0, {100: [1.0], 200: [10.0]}, tasks=tasks)
+    write_curve_run(runs, "r1", "raw", 1, {100: [3.0], 200: [30.0]}, tasks=tasks)
+    write_curve_run(runs, "r2", "raw", 2, {100: [5.0], 200: [50.0], 400: [-999.0]}, tasks=tasks)
+    write_curve_run(runs, "o0", "oracle", 0, {100: [7.0]}, tasks=tasks)
+    curves.collect(str(tmp_path / "c"))
+    import csv
+
+    rows = list(csv.DictReader(open(tmp_path / "c" / "curves.csv")))
+    cells = {lab: (cp, n, c) for lab, cp, n, c in curves.task_heatmap_cells(rows, "hopper")}
+    assert cells["raw (train-mixed)"] == (200, 3, {t: pytest.approx(30.0) for t in tasks})   # 400: one run only
+    assert cells["oracle (train-mixed)"][:2] == (100, 1)
+    assert (tmp_path / "c" / "tasks_hopper.png").stat().st_size > 1000

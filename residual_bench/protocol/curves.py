@@ -28,8 +28,9 @@ checkpoints are part of its key. Files, under ``out`` (default
 * ``curves.csv`` (every paired episode of every run) and ``summary.csv`` (per
   env / mixture / representation / checkpoint, on the fixed suite: runs,
   episodes, mean diff, SD, 95% t-interval over the paired episodes, SD of the
-  per-run means), and one ``curve_<env>.png`` per env -- written by
-  :func:`collect`. Tasks of other suites a run evaluated (``--suites``) are in
+  per-run means), one ``curve_<env>.png`` per env and one ``tasks_<env>.png``
+  (mean diff per task and representation, at the largest checkpoint two runs
+  reached) -- written by :func:`collect`. Tasks of other suites a run evaluated (``--suites``) are in
   ``curves.csv`` and ``BUDGETS.md``'s per-task table only.
 """
 
@@ -54,7 +55,7 @@ from residual_bench.protocol import core, platform
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
            "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
-           "fixed_suite", "extras", "extra_paths", "run_row"]
+           "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -774,6 +775,68 @@ def _plot(summary, env, path):
     checkpoint.atomic_write(path, buf.getvalue())
 
 
+def task_heatmap_cells(rows, env):
+    """Per (mixture, representation) of ``env``: the largest checkpoint that at least
+    two of its runs reached on every task they have (else the largest any reached),
+    and the mean diff per task there: ``[(label, checkpoint, runs, {task: mean})]``."""
+    by = {}
+    for r in rows:
+        if r["env"] == env:
+            by.setdefault((r["mixture"], r["representation"]), []).append(r)
+    out = []
+    for (mix, rep), rr in sorted(by.items()):
+        runs_at = {}
+        for r in rr:
+            runs_at.setdefault(int(r["checkpoint"]), set()).add(r["run_key"])
+        cps = sorted(runs_at, reverse=True)
+        cp = next((c for c in cps if len(runs_at[c]) >= 2), cps[0])
+        cells = {}
+        for r in rr:
+            if int(r["checkpoint"]) == cp:
+                cells.setdefault(r["task"], []).append(float(r["diff"]))
+        out.append((f"{rep} ({mix})", cp, len(runs_at[cp]), {t: float(np.mean(v)) for t, v in cells.items()}))
+    return out
+
+
+def _plot_tasks(rows, env, path):
+    """``tasks_<env>.png``: mean diff per task (all suites a run has episodes on) and
+    representation, at each representation's :func:`task_heatmap_cells` checkpoint."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from residual_bench.protocol.aggregate import task_sort_key
+
+    cells = task_heatmap_cells(rows, env)
+    tasks = sorted({t for *_, c in cells for t in c}, key=task_sort_key)
+    z = np.array([[c.get(t, np.nan) for t in tasks] for *_, c in cells])
+    fig = Figure(figsize=(max(6.0, 0.6 * len(tasks) + 3), 0.45 * len(cells) + 2.2), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(111)
+    lim = float(np.nanmax(np.abs(z))) if np.isfinite(z).any() else 1.0
+    cmap = matplotlib.colormaps["RdBu"].with_extremes(bad="0.85")
+    im = ax.imshow(np.ma.masked_invalid(z), cmap=cmap, vmin=-lim, vmax=lim, aspect="auto",
+                   interpolation="nearest")
+    for i in range(z.shape[0]):
+        for j in range(z.shape[1]):
+            if np.isfinite(z[i, j]):
+                ax.text(j, i, f"{z[i, j]:+.0f}", ha="center", va="center", fontsize=7,
+                        color="white" if abs(z[i, j]) > 0.6 * lim else "black")
+    ax.set_xticks(range(len(tasks)))
+    ax.set_xticklabels([t.split("/", 1)[1] for t in tasks], rotation=60, ha="right", fontsize=7)
+    ax.set_yticks(range(len(cells)))
+    ax.set_yticklabels([f"{lab} @ {cp // 1000}k, {n} runs" for lab, cp, n, _ in cells], fontsize=7)
+    version = next((r["benchmark_version"] for r in rows if r["env"] == env), "")
+    ax.set_title(f"{env} ({version}): mean paired diff per task (episodes pooled over runs)", fontsize=9)
+    fig.colorbar(im, ax=ax, fraction=0.03, pad=0.02)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    checkpoint.atomic_write(path, buf.getvalue())
+
+
 def _welch(a, b):
     """Mean of ``a`` minus mean of ``b`` and its 95% Welch interval."""
     import scipy.stats
@@ -979,6 +1042,8 @@ def collect(out):
     _write_csv(os.path.join(out, "summary.csv"), SUMMARY_COLUMNS, summary)
     for env in sorted({r["env"] for r in summary}):
         _plot(summary, env, os.path.join(out, f"curve_{env}.png"))
+    for env in sorted({r["env"] for r in rows}):
+        _plot_tasks(rows, env, os.path.join(out, f"tasks_{env}.png"))
     checkpoint.atomic_write(os.path.join(out, "BUDGETS.md"),
                             _budgets_md(budget_rule(fixed)) + "\n" + _per_task_md(rows) + "\n" + _costs_md(summary))
     return summary
