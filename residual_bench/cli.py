@@ -181,6 +181,10 @@ def _cmd_curves(args):
               f"checkpoints re-run from the shipped policies"
               + (f"; {same} checkpoint(s) made on this platform reproduced, max |re-run - stored| = "
                  f"{rep['max_abs_deviation']:.2g}" if same else ""))
+        lat = rep["later"]
+        if lat["evaluations"]:
+            print(f"  later evaluations (curves-eval): {lat['evaluations']} checked, {lat['episodes']} episodes "
+                  f"re-run, {lat['this_platform']} of them made on this platform (compared, included above)")
         if oth["checkpoints"]:
             print(f"  {oth['checkpoints']} checkpoint(s) were made on another platform: policies and identities "
                   f"verified, {oth['within_tolerance']} of {oth['episodes']} re-run episodes equal the stored "

@@ -51,6 +51,7 @@ def test_a_later_evaluation_equals_evaluating_while_training_and_is_verified(tmp
     assert {r["task"] for r in rows} == set(fixed)
     rep = curves.verify_curves(out, sample=2, log=lambda m: None)
     assert rep["episodes"] == 1 + 2                                   # the run's own 1 (of 1) + 2 later ones
+    assert rep["later"] == {"evaluations": 1, "episodes": 2, "this_platform": 2}
     # a tampered later episode fails, naming it
     path = f"{out}/evals/{one['run_key']}.csv"
     text = open(path).read().splitlines()

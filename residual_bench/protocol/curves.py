@@ -622,7 +622,9 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
     platforms were recorded) is re-run too, but its returns cannot be expected
     to match (chaotic episodes): they are counted, not failed. Returns ``{"runs",
     "checkpoints", "episodes", "max_abs_deviation", "other_platform": {"checkpoints",
-    "episodes", "within_tolerance", "max_abs_deviation", "differences"}}``."""
+    "episodes", "within_tolerance", "max_abs_deviation", "differences"}, "later": {"evaluations",
+    "episodes", "this_platform"}}`` (``later``: the re-run episodes of later evaluations,
+    :mod:`protocol.curve_evals`, included in ``episodes``)."""
     from residual_bench.protocol import verify as V
 
     if isinstance(sample, bool) or not isinstance(sample, int) or sample < 1:
@@ -634,6 +636,7 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
     n_runs = n_cps = n_eps = 0
     worst = 0.0
     other = {"checkpoints": 0, **V.elsewhere_tally()}
+    later = {"evaluations": 0, "episodes": 0, "this_platform": 0}
     for key, status in sorted(_live_statuses(out).items()):
         spec = status["spec"]
         if run_key(spec) != key:
@@ -692,9 +695,12 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
                                      strict=elsewhere is None)
                 if elsewhere is None:
                     worst = max(worst, dev)
+                    later["this_platform"] += 1
                 else:
                     V.count_elsewhere(other, dev, tolerance + CSV_ROUNDING, elsewhere)
                 n_eps += 1
+                later["episodes"] += 1
+            later["evaluations"] += 1
         other["checkpoints"] += n_other
         n_runs += 1
         done = len(status["checkpoints_done"])
@@ -703,7 +709,7 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
                f"{done - n_other} checkpoint(s) reproduced, {n_other} made on another platform "
                "(policies and identity verified; returns re-run, not compared)"))
     return {"runs": n_runs, "checkpoints": n_cps, "episodes": n_eps, "max_abs_deviation": worst,
-            "other_platform": other}
+            "other_platform": other, "later": later}
 
 
 def _summaries(rows, statuses):
