@@ -143,7 +143,7 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
     text = csv_path.read_text()
     rows2 = list(csv.DictReader(text.splitlines()))
     rows2 = [dict(r, return_residual=f"{float(r['return_residual']) + 50:.4f}") for r in rows2]
-    curves._write_csv(str(csv_path), curves.EPISODE_COLUMNS, rows2)   # every stored return edited
+    curves.write_csv(str(csv_path), curves.EPISODE_COLUMNS, rows2)   # every stored return edited
     with pytest.raises(VerificationError, match="re-run residual return .* != stored"):
         curves.verify_curves(out, log=logs.append)
     # each checkpoint records the platform it was evaluated on; where that is another one,
@@ -257,7 +257,7 @@ def test_collect_never_pools_two_recipes_of_one_representation(tmp_path):
     for key, hp in (("a", {}), ("b", {"sac": {"critic_layer_norm": True}})):
         spec = {"env": "hopper", "mixture": "train-mixed", "representation": "oracle", "hyperparameters": hp}
         (out / "runs" / f"{key}.json").write_text(json.dumps({"spec": spec, "steps": {}, "train_wall_s": {}}))
-        curves._write_csv(os.path.join(out, "runs", f"{key}.csv"), curves.EPISODE_COLUMNS, [])
+        curves.write_csv(os.path.join(out, "runs", f"{key}.csv"), curves.EPISODE_COLUMNS, [])
     with pytest.raises(ValueError, match="different hyperparameters would be pooled.*own --out folder"):
         curves.collect(str(out))
 
@@ -274,12 +274,12 @@ def test_collect_counts_one_training_once_when_a_longer_rerun_of_it_is_there(tmp
         cps = spec["checkpoints"]
         status = {"spec": spec, "checkpoints_done": cps, "complete": True,
                   "steps": {str(c): c for c in cps}, "train_wall_s": {str(c): 1.0 for c in cps}}
-        curves._write_json(str(out / "runs" / f"{spec['run_key']}.json"), status)
+        curves.write_json(str(out / "runs" / f"{spec['run_key']}.json"), status)
         rows = [{"benchmark_version": "v2", "env": "hopper", "mixture": "train-mixed", "representation": "raw",
                  "seed": spec["seed"], "checkpoint": c, "steps": c, "task": t, "eval_seed": 10000,
                  "return_residual": "1.0", "return_expert": "0.0", "diff": f"{diff + i:.4f}",
                  "run_key": spec["run_key"]} for c in cps for i, t in enumerate(spec["eval_tasks"])]
-        curves._write_csv(str(out / "runs" / f"{spec['run_key']}.csv"), curves.EPISODE_COLUMNS, rows)
+        curves.write_csv(str(out / "runs" / f"{spec['run_key']}.csv"), curves.EPISODE_COLUMNS, rows)
     summary = {s["checkpoint"]: s for s in curves.collect(str(out))}
     assert summary[25000]["runs"] == 2 and summary[100000]["runs"] == 2 and summary[200000]["runs"] == 1
     assert summary[25000]["episodes"] == 2 * len(short["eval_tasks"])

@@ -47,7 +47,7 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
     if isinstance(suites, str) or not suites:
         raise ValueError(f"suites must be a non-empty list of suite names, got {suites!r}")
     if checkpoints is not None:
-        checkpoints = curves._positive_ints("checkpoints", checkpoints)
+        checkpoints = curves.positive_ints("checkpoints", checkpoints)
     runs = curves.live_runs(out)
     if not runs:
         raise ValueError(f"no curve runs under {out!r} (expected {os.path.join(out, 'runs')}/)")
@@ -86,7 +86,7 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
                 policy = f.read()
             t0 = time.time()
             espec = dict(spec, eval_tasks=tasks)
-            expert_rets = curves._expert_returns(espec, out, log)
+            expert_rets = curves.cached_expert_returns(espec, out, log)
             actor = V.residual_actor(row, policy, rspec, factory, tasks[0], int(spec["eval_seeds"][0]))
             episodes, _ = core.evaluate_paired(rspec, actor, tasks, spec["eval_seeds"], factory, expert_rets)
             for ep in episodes:
@@ -103,8 +103,8 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
                                        "wall_s": round(time.time() - t0, 1)})
             js, cs = curves.extra_paths(out, key)
             os.makedirs(os.path.dirname(js), exist_ok=True)
-            curves._write_csv(cs, curves.EPISODE_COLUMNS, ext_rows)   # episodes first: the json names them
-            curves._write_json(js, ext)
+            curves.write_csv(cs, curves.EPISODE_COLUMNS, ext_rows)   # episodes first: the json names them
+            curves.write_json(js, ext)
             added_runs += 1
             added_eps += len(episodes)
             log(f"[curves] {label} @ {cp}: evaluated on {len(tasks)} more task(s) x {len(spec['eval_seeds'])} "

@@ -55,7 +55,8 @@ from residual_bench.protocol import core, platform
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
            "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
-           "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells"]
+           "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
+           "write_json", "write_csv", "cached_expert_returns"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -69,7 +70,7 @@ def default_out(version=None):
     return os.path.join("leaderboard", "curves", benchmark.normalize_version(version))
 
 
-def _positive_ints(name, values):
+def positive_ints(name, values):
     vals = list(values)
     bad = [v for v in vals if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0]
     if bad or not vals:
@@ -97,10 +98,10 @@ def curve_specs(envs, representations, seeds, checkpoints, *, mixture="train-mix
 
     version = benchmark.normalize_version(version)
     P = benchmark.protocol(version)
-    cps = _positive_ints("checkpoints", checkpoints)
+    cps = positive_ints("checkpoints", checkpoints)
     if cps != sorted(set(cps)) or cps[0] < 1:
         raise ValueError(f"checkpoints must be increasing positive ints, got {cps}")
-    seeds = _positive_ints("seeds", seeds)
+    seeds = positive_ints("seeds", seeds)
     if isinstance(eval_episodes, bool) or not isinstance(eval_episodes, int) or eval_episodes < 1:
         raise ValueError(f"eval_episodes must be a positive int, got {eval_episodes!r}")
     bad = [s for s in suites if s not in P.eval_suites]
@@ -139,11 +140,11 @@ def run_key(spec):
     return hashlib.sha256(f"{rid}|{list(spec['checkpoints'])}".encode()).hexdigest()[:16]
 
 
-def _write_json(path, obj):
+def write_json(path, obj):
     checkpoint.atomic_write(path, json.dumps(obj, indent=1, sort_keys=True).encode())
 
 
-def _write_csv(path, columns, rows):
+def write_csv(path, columns, rows):
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=columns)
     w.writeheader()
@@ -156,7 +157,7 @@ def _read_csv(path):
         return list(csv.DictReader(f))
 
 
-def _expert_returns(spec, out, log):
+def cached_expert_returns(spec, out, log):
     """R(pi0) for the spec's tasks x seeds, cached in ``out/expert_returns.json``
     by (task, seed, expert identity, tables fingerprint, platform key): a return
     measured on another platform is never paired with one made here."""
@@ -177,7 +178,7 @@ def _expert_returns(spec, out, log):
     if new:
         if os.path.exists(path):  # another process may have added some meanwhile
             cache = {**json.load(open(path)), **cache}
-        _write_json(path, cache)
+        write_json(path, cache)
         log(f"[curves] expert returns cached for {spec['env']} ({len(rets)} pairs)")
     return rets
 
@@ -336,8 +337,8 @@ def _take_over(out, key, source, status, rows):
     for cp in status["checkpoints_done"]:
         for ext in ("", ".sha256"):
             shutil.copyfile(os.path.join(src_pol, f"{cp}.msgpack{ext}"), os.path.join(pol, f"{cp}.msgpack{ext}"))
-    _write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
-    _write_json(os.path.join(out, "runs", f"{key}.json"), status)
+    write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
+    write_json(os.path.join(out, "runs", f"{key}.json"), status)
     os.replace(_state_path(out, source), _state_path(out, key))
     for ext in (".json", ".csv"):
         path = os.path.join(out, "runs", f"{source}{ext}")
@@ -395,7 +396,7 @@ def run_curve(spec, out, log=print, deadline=None):
     os.makedirs(os.path.join(out, "runs"), exist_ok=True)
     key = spec["run_key"]
     label = f"{spec['env']}/{spec['mixture']}/{spec['representation']}/seed{spec['seed']}"
-    expert_rets = _expert_returns(spec, out, log)
+    expert_rets = cached_expert_returns(spec, out, log)
     factory = core.entry_point(spec)
     public = {k: v for k, v in spec.items() if k not in ("submission_dir",)}
     status = {"spec": public, "checkpoints_done": [], "steps": {}, "train_wall_s": {}, "eval_wall_s": {},
@@ -448,8 +449,8 @@ def run_curve(spec, out, log=print, deadline=None):
         status["policy_sha256"][str(cp)] = digest
         status.setdefault("platform", {})[str(cp)] = platform.signature()     # what verify compares
         status["privileged_used"] = status["privileged_used"] or any(bool(e.privileged_used) for e in rep_envs)
-        _write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
-        _write_json(os.path.join(out, "runs", f"{key}.json"), status)
+        write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
+        write_json(os.path.join(out, "runs", f"{key}.json"), status)
         d = np.array([float(r["diff"]) for r in rows if r["checkpoint"] == cp])
         sd = d.std(ddof=1) if d.size > 1 else float("nan")
         log(f"[curves] {label} @ {cp} ({steps} steps): diff {d.mean():+.1f} ± {sd:.1f} "
@@ -473,7 +474,7 @@ def run_curve(spec, out, log=print, deadline=None):
     status["privileged_used"] = status["privileged_used"] or bool(train_env.privileged_used)
     status["complete"] = status["checkpoints_done"] == spec["checkpoints"]
     status["train_episodes"] = info["train_episodes"]
-    _write_json(os.path.join(out, "runs", f"{key}.json"), status)
+    write_json(os.path.join(out, "runs", f"{key}.json"), status)
     return status
 
 
@@ -1042,10 +1043,10 @@ def collect(out):
                          f"{ {'/'.join(map(str, k)): sorted(v) for k, v in twice.items()} }; keep one of each")
     rows.sort(key=lambda r: (r["env"], r["mixture"], r["representation"], int(r["seed"]),
                              int(r["checkpoint"]), r["task"], int(r["eval_seed"])))
-    _write_csv(os.path.join(out, "curves.csv"), EPISODE_COLUMNS, rows)
+    write_csv(os.path.join(out, "curves.csv"), EPISODE_COLUMNS, rows)
     fixed = fixed_suite(rows)
     summary = _summaries(fixed, statuses)
-    _write_csv(os.path.join(out, "summary.csv"), SUMMARY_COLUMNS, summary)
+    write_csv(os.path.join(out, "summary.csv"), SUMMARY_COLUMNS, summary)
     for env in sorted({r["env"] for r in summary}):
         _plot(summary, env, os.path.join(out, f"curve_{env}.png"))
     for env in sorted({r["env"] for r in rows}):
