@@ -30,18 +30,11 @@ from residual_bench.protocol import core, curves, platform
 __all__ = ["evaluate_more"]
 
 
-def _tasks(spec, suites):
-    from residual_bench.registry import suite
-
-    return [t for s in suites for t in suite(f"{spec['benchmark_version']}/{s}") if t.startswith(spec["env"] + "/")]
-
-
 def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=None, log=print):
     """Evaluate the runs under ``out`` at their finished ``checkpoints`` (default:
     each run's last) on the tasks of ``suites`` they have no episodes for (module
     doc); ``envs`` / ``representations`` select runs. Returns ``{"runs", "episodes"}``
     (what was added)."""
-    import residual_bench.benchmark as benchmark
     from residual_bench.protocol import verify as V
 
     if isinstance(suites, str) or not suites:
@@ -54,17 +47,12 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
     added_runs = added_eps = 0
     for status, rows in runs:
         spec = status["spec"]
-        allowed = benchmark.protocol(spec["benchmark_version"]).eval_suites
-        bad = [s for s in suites if s not in allowed]
-        if bad:
-            raise ValueError(f"unknown suite(s) {bad}; allowed: {list(allowed)}")
+        curves.check_suites(suites, spec["benchmark_version"])
         if (envs and spec["env"] not in envs) or (representations and spec["representation"] not in representations):
             continue
         key = spec["run_key"]
         done = [int(c) for c in status.get("checkpoints_done", ())]
-        at = [c for c in done if checkpoints is None or c in checkpoints]
-        if checkpoints is None:
-            at = done[-1:]
+        at = done[-1:] if checkpoints is None else [c for c in done if c in checkpoints]
         if not at:
             continue
         row, rspec, factory = curves.run_row(key, spec)
@@ -73,7 +61,8 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
         ext = ext or {"run_key": key, "evaluations": []}
         label = f"{spec['env']}/{spec['mixture']}/{spec['representation']}/seed{spec['seed']}"
         for cp in at:
-            tasks = [t for t in _tasks(spec, suites) if (cp, t) not in seen]
+            tasks = [t for t in curves.env_tasks(spec["benchmark_version"], spec["env"], suites)
+                     if (cp, t) not in seen]
             if not tasks:
                 continue
             path = os.path.join(out, "policies", key, f"{cp}.msgpack")

@@ -56,7 +56,8 @@ from residual_bench.protocol import core, platform
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
            "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
            "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
-           "write_json", "write_csv", "cached_expert_returns"]
+           "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
+           "largest_shared_checkpoint"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -85,6 +86,34 @@ def _merge(base, over):
     return out
 
 
+def check_suites(suites, version):
+    """Raise naming the suites that are not one of ``version``'s evaluation suites."""
+    allowed = benchmark.protocol(version).eval_suites
+    bad = [x for x in suites if x not in allowed]
+    if bad:
+        raise ValueError(f"unknown suite(s) {bad}; allowed: {list(allowed)}")
+
+
+def env_tasks(version, env, suites):
+    """The task ids of ``env`` in ``version``'s ``suites``, suite by suite."""
+    from residual_bench.registry import suite
+
+    return [t for x in suites for t in suite(f"{version}/{x}") if t.startswith(env + "/")]
+
+
+def largest_shared_checkpoint(reached):
+    """Of ``reached`` (one collection of checkpoints per run), the largest checkpoint
+    that at least two runs reached, else the largest any reached (None for none)."""
+    counts = {}
+    for cps in reached:
+        for c in set(cps):
+            counts[c] = counts.get(c, 0) + 1
+    if not counts:
+        return None
+    twice = [c for c, n in counts.items() if n >= 2]
+    return max(twice or counts)
+
+
 def curve_specs(envs, representations, seeds, checkpoints, *, mixture="train-mixed", version=None,
                 eval_episodes=5, suites=("eval-fixed",), hyperparameters=None):
     """One curve run spec per env x representation x seed (seed-major order:
@@ -94,7 +123,6 @@ def curve_specs(envs, representations, seeds, checkpoints, *, mixture="train-mix
     ``{"encoder": {"rg2d": "band"}}``) are merged over each baseline's own;
     they are part of the runs' identity, hence of their keys."""
     from residual_bench.protocol import submission
-    from residual_bench.registry import suite
 
     version = benchmark.normalize_version(version)
     P = benchmark.protocol(version)
@@ -104,15 +132,13 @@ def curve_specs(envs, representations, seeds, checkpoints, *, mixture="train-mix
     seeds = positive_ints("seeds", seeds)
     if isinstance(eval_episodes, bool) or not isinstance(eval_episodes, int) or eval_episodes < 1:
         raise ValueError(f"eval_episodes must be a positive int, got {eval_episodes!r}")
-    bad = [s for s in suites if s not in P.eval_suites]
-    if bad:
-        raise ValueError(f"unknown suite(s) {bad}; allowed: {list(P.eval_suites)}")
+    check_suites(suites, version)
     eval_seeds = [P.eval_seed_base + i for i in range(eval_episodes)]
     root = data_dir("agents") / "baselines"
     specs = []
     for seed in seeds:
         for env in envs:
-            tasks = [t for s in suites for t in suite(f"{version}/{s}") if t.startswith(env + "/")]
+            tasks = env_tasks(version, env, suites)
             for rep in representations:
                 folder = root / rep
                 if not folder.is_dir():
@@ -229,18 +255,20 @@ def extras(out, key):
     return status, (_read_csv(cs) if os.path.exists(cs) else [])
 
 
+def _episodes(out, key):
+    """Run ``key``'s paired episodes: those of its training-time evaluations, then
+    those of its later ones (:func:`extras`)."""
+    path = os.path.join(out, "runs", f"{key}.csv")
+    return (_read_csv(path) if os.path.exists(path) else []) + extras(out, key)[1]
+
+
 def live_runs(out):
     """``[(status, episode rows)]`` of the runs under ``out`` that count (one per
     training lineage, as :func:`collect` pools them), the rows of their later
     evaluations (:func:`extras`) included; ``[]`` where ``out`` has no runs."""
-    runs_dir = os.path.join(out, "runs")
-    if not os.path.isdir(runs_dir):
+    if not os.path.isdir(os.path.join(out, "runs")):
         return []
-    out_runs = []
-    for key, st in sorted(_live_statuses(out).items()):
-        path = os.path.join(runs_dir, f"{key}.csv")
-        out_runs.append((st, (_read_csv(path) if os.path.exists(path) else []) + extras(out, key)[1]))
-    return out_runs
+    return [(st, _episodes(out, key)) for key, st in sorted(_live_statuses(out).items())]
 
 
 def _status(out, key):
@@ -357,15 +385,10 @@ def _pace(out, spec):
     ``spec``'s env and representation under ``out``; before any ran, the fastest
     of its env's other representations (a lower bound: richer representations
     cost more); None when its env has no run yet."""
-    runs_dir = os.path.join(out, "runs")
-    if not os.path.isdir(runs_dir):
+    if not os.path.isdir(os.path.join(out, "runs")):
         return None
     same, env = [], []
-    for name in sorted(os.listdir(runs_dir)):
-        if not name.endswith(".json"):
-            continue
-        with open(os.path.join(runs_dir, name)) as f:
-            sp = json.load(f)
+    for sp in _live_statuses(out).values():
         if sp["spec"]["env"] != spec["env"]:
             continue
         done = [str(c) for c in sp.get("checkpoints_done", ())]
@@ -645,6 +668,26 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
         row, rspec, factory = run_row(key, spec)
         rows = _read_csv(os.path.join(runs_dir, f"{key}.csv"))
         n_other = 0
+        policies = {}
+
+        def rerun(eps, cp, elsewhere, what):
+            """Re-run a seeded sample of ``eps`` with checkpoint ``cp``'s policy; returns how many."""
+            nonlocal worst
+            actor = None
+            pick = sorted(rng.choice(len(eps), min(sample, len(eps)), replace=False))
+            for i in pick:
+                ep = eps[int(i)]
+                if actor is None:
+                    actor = V.residual_actor(row, policies[cp], rspec, factory, ep["task"], int(ep["eval_seed"]))
+                where = f"curve run {key} ({spec['representation']} seed {spec['seed']}) @ {cp}{what}:"
+                dev = V.rerun_paired(where, row, rspec, factory, actor, ep, tolerance + CSV_ROUNDING,
+                                     strict=elsewhere is None)
+                if elsewhere is None:
+                    worst = max(worst, dev)
+                else:
+                    V.count_elsewhere(other, dev, tolerance + CSV_ROUNDING, elsewhere)
+            return len(pick)
+
         for cp in status["checkpoints_done"]:
             path = os.path.join(out, "policies", key, f"{cp}.msgpack")
             try:
@@ -652,55 +695,27 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
             except (OSError, checkpoint.ChecksumError) as exc:
                 raise V.VerificationError(f"curve run {key} @ {cp}: {exc}") from None
             with open(path, "rb") as f:
-                policy = f.read()
+                policies[int(cp)] = f.read()
             elsewhere = platform.difference(status.get("platform", {}).get(str(cp)))
-            eps = [r for r in rows if int(r["checkpoint"]) == int(cp)]
-            pick = sorted(rng.choice(len(eps), min(sample, len(eps)), replace=False))
-            actor = None
-            for i in pick:
-                ep = eps[int(i)]
-                task, s = ep["task"], int(ep["eval_seed"])
-                if actor is None:
-                    actor = V.residual_actor(row, policy, rspec, factory, task, s)
-                where = f"curve run {key} ({spec['representation']} seed {spec['seed']}) @ {cp}:"
-                dev = V.rerun_paired(where, row, rspec, factory, actor, ep, tolerance + CSV_ROUNDING,
-                                     strict=elsewhere is None)
-                if elsewhere is None:
-                    worst = max(worst, dev)
-                else:
-                    V.count_elsewhere(other, dev, tolerance + CSV_ROUNDING, elsewhere)
-                n_eps += 1
+            n_eps += rerun([r for r in rows if int(r["checkpoint"]) == int(cp)], int(cp), elsewhere, "")
             n_cps += 1
             n_other += elsewhere is not None
         ext, ext_rows = extras(out, key)
         for ev in (ext or {}).get("evaluations", []):
             cp = int(ev["checkpoint"])
-            if ev.get("policy_sha256") != status["policy_sha256"].get(str(cp)):
+            if cp not in policies or ev.get("policy_sha256") != status["policy_sha256"].get(str(cp)):
                 raise V.VerificationError(f"curve run {key} @ {cp}: its later evaluation on {ev['tasks']} names "
                                           f"policy {ev.get('policy_sha256')}, the run's is "
                                           f"{status['policy_sha256'].get(str(cp))}")
-            with open(os.path.join(out, "policies", key, f"{cp}.msgpack"), "rb") as f:
-                policy = f.read()
             elsewhere = platform.difference(ev.get("platform"))
             eps = [r for r in ext_rows if int(r["checkpoint"]) == cp and r["task"] in ev["tasks"]]
             if not eps:
                 raise V.VerificationError(f"curve run {key} @ {cp}: its later evaluation on {ev['tasks']} has "
                                           "no episodes")
-            actor = None
-            for i in sorted(rng.choice(len(eps), min(sample, len(eps)), replace=False)):
-                ep = eps[int(i)]
-                if actor is None:
-                    actor = V.residual_actor(row, policy, rspec, factory, ep["task"], int(ep["eval_seed"]))
-                where = f"curve run {key} ({spec['representation']} seed {spec['seed']}) @ {cp}, later evaluation:"
-                dev = V.rerun_paired(where, row, rspec, factory, actor, ep, tolerance + CSV_ROUNDING,
-                                     strict=elsewhere is None)
-                if elsewhere is None:
-                    worst = max(worst, dev)
-                    later["this_platform"] += 1
-                else:
-                    V.count_elsewhere(other, dev, tolerance + CSV_ROUNDING, elsewhere)
-                n_eps += 1
-                later["episodes"] += 1
+            n = rerun(eps, cp, elsewhere, ", later evaluation")
+            n_eps += n
+            later["episodes"] += n
+            later["this_platform"] += n if elsewhere is None else 0
             later["evaluations"] += 1
         other["checkpoints"] += n_other
         n_runs += 1
@@ -792,11 +807,11 @@ def task_heatmap_cells(rows, env):
             by.setdefault((r["mixture"], r["representation"]), []).append(r)
     out = []
     for (mix, rep), rr in sorted(by.items()):
-        runs_at = {}
+        runs_at, reached = {}, {}
         for r in rr:
             runs_at.setdefault(int(r["checkpoint"]), set()).add(r["run_key"])
-        cps = sorted(runs_at, reverse=True)
-        cp = next((c for c in cps if len(runs_at[c]) >= 2), cps[0])
+            reached.setdefault(r["run_key"], set()).add(int(r["checkpoint"]))
+        cp = largest_shared_checkpoint(reached.values())
         cells = {}
         for r in rr:
             if int(r["checkpoint"]) == cp:
@@ -1017,10 +1032,7 @@ def collect(out):
     statuses = _live_statuses(out)
     rows = []
     for key in sorted(statuses):
-        path = os.path.join(runs_dir, f"{key}.csv")
-        if os.path.exists(path):
-            rows += _read_csv(path)
-        rows += extras(out, key)[1]        # later evaluations on other tasks (per-task tables only)
+        rows += _episodes(out, key)        # later evaluations' tasks reach the per-task tables only
     # one folder, one recipe: runs of one representation under other hyperparameters are never pooled
     hps = {}
     for key, st in statuses.items():

@@ -80,11 +80,9 @@ def _board_runs(board_dir):
 
 def _curve_match(row, st, version, kwargs):
     sp = st["spec"]
-    ident = sp.get("identity") or {}
     return (sp["env"] == row["env"] and sp["mixture"] == row["mixture"] and sp["benchmark_version"] == version
-            and (sp["representation"] == row["representation"]
-                 or ident.get("entry_point") == f"residual_bench.baselines:{row['representation']}")
-            and not sp.get("hyperparameters") and (ident.get("representation_kwargs") or {}) == kwargs)
+            and _represents(sp, row["representation"]) and not sp.get("hyperparameters")
+            and ((sp.get("identity") or {}).get("representation_kwargs") or {}) == kwargs)
 
 
 def _from_curves(row, curve_runs, version, task, kwargs, checkpoint=None):
@@ -102,9 +100,7 @@ def _from_curves(row, curve_runs, version, task, kwargs, checkpoint=None):
     if not per:
         return None
     if checkpoint is None:
-        reached = sorted({c for by in per for c in by}, reverse=True)
-        twice = [c for c in reached if sum(c in by for by in per) >= 2]
-        checkpoint = (twice or reached)[0]
+        checkpoint = curves.largest_shared_checkpoint(per)
     means = [float(np.mean(by[checkpoint])) for by in per if checkpoint in by]
     return (checkpoint, means) if means else None
 
