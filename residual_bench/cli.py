@@ -263,7 +263,8 @@ def _cmd_recipe(args):
 def _cmd_board(args):
     from residual_bench.protocol import api
 
-    for p in api.board(args.out):
+    cps = None if args.curve_checkpoints is None else [int(x) for x in args.curve_checkpoints.split(",")]
+    for p in api.board(args.out, curves=args.curves, curve_checkpoints=cps):
         print(p)
     return 0
 
@@ -404,6 +405,11 @@ def build_parser():
     rp.set_defaults(func=_cmd_reproduce)
     bd = sub.add_parser("board", help="render leaderboard/README.md and index.html from the entries")
     bd.add_argument("--out", default=None)
+    bd.add_argument("--curves", default=None,
+                    help="learning-curve folder shown first, per env (default <out>/curves/<version> if it exists)")
+    bd.add_argument("--curve-checkpoints", default=None,
+                    help="comma-separated training steps of the curve runs to show (default: the standard "
+                         "budget's, 100000)")
     bd.set_defaults(func=_cmd_board)
     return p
 

@@ -14,14 +14,17 @@ import pytest  # noqa: E402
 
 
 def _write_curve_run(runs_dir, key, rep, seed, diffs_by_checkpoint, *, mixture="train-mixed",
-                     hyperparameters=None, tasks=("hopper/nonlinear-v2",), env="hopper"):
+                     hyperparameters=None, tasks=("hopper/nonlinear-v2",), env="hopper", entry=None,
+                     privileged_used=False):
     """A curve run's files as ``residual-bench curves`` writes them (runs/<key>.json + .csv)."""
     spec = {"benchmark_version": "v2", "env": env, "mixture": mixture, "representation": rep, "seed": seed,
+            "entry": entry or rep, "run_key": key,
             "hyperparameters": hyperparameters or {}, "eval_tasks": list(tasks),
             "checkpoints": sorted(diffs_by_checkpoint)}
     cps = sorted(diffs_by_checkpoint)
     (runs_dir / f"{key}.json").write_text(json.dumps({
         "spec": spec, "checkpoints_done": cps, "steps": {str(c): c for c in cps},
+        "privileged_used": privileged_used,
         "train_wall_s": {str(c): c / 100 for c in cps}}))
     lines = ["benchmark_version,env,mixture,representation,seed,checkpoint,steps,task,eval_seed,"
              "return_residual,return_expert,diff,run_key"]

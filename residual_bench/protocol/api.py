@@ -186,7 +186,7 @@ def run_baselines(budget="smoke", envs=("hopper",), representations=BASELINE_DEF
         except submission.SubmissionError as e:
             log(f"not writing an entry for {man.name}: {e}")
     if render:
-        leaderboard.render_board(entries, out)
+        leaderboard.render_board(entries, out, curves_dir=_curves_dir(out))
     return summary
 
 
@@ -227,8 +227,23 @@ def verify(entries=None, out=None, **kw):
     return verify_mod.verify_board(leaderboard_dir(out), entries, **kw)
 
 
-def board(out=None):
+def _curves_dir(out, curves=None):
+    """The learning-curve folder the board shows: ``curves``, else
+    ``<out>/curves/<default version>`` where it exists (else None)."""
+    if curves is not None:
+        return curves
+    path = os.path.join(out, "curves", benchmark.default_version())
+    return path if os.path.isdir(os.path.join(path, "runs")) else None
+
+
+def board(out=None, *, curves=None, curve_checkpoints=None):
+    """Render the board (``README.md``, ``index.html``, plots) from ``<out>/entries``
+    and, first, the learning-curve runs of ``curves`` (default
+    ``<out>/curves/<default version>``) at ``curve_checkpoints`` (default: the
+    standard budget's steps), one group per env."""
     from residual_bench.protocol import leaderboard
 
     out = leaderboard_dir(out)
-    return leaderboard.render_board(os.path.join(out, "entries"), out)
+    return leaderboard.render_board(os.path.join(out, "entries"), out,
+                                    curves_dir=_curves_dir(out, curves),
+                                    curve_checkpoints=curve_checkpoints)

@@ -114,6 +114,7 @@ def entry_row(data: dict) -> dict:
         "per_env": {k: v.get("mean_diff") for k, v in agg["per_env"].items()},
         "per_regime": {k: v.get("mean_diff") for k, v in agg["per_regime"].items()},
         "date": data["date"],
+        "link": data.get("link"),
         "rank": None,
     }
 
@@ -128,6 +129,11 @@ class BoardGroup:
     sections: dict
     #: row name -> entry dict, for the plots.
     entries: dict
+    #: what the group is restricted to beyond version and budget (the curve groups:
+    #: one env), shown in its title; None for the entries' groups.
+    scope: str | None = None
+    #: built-in baselines with no run in the group (the curve groups), for the text.
+    missing: list = dataclasses.field(default_factory=list)
 
     @property
     def pipeline_check(self) -> bool:
@@ -144,7 +150,8 @@ class BoardGroup:
 
     @property
     def title(self) -> str:
-        return f"{self.benchmark_version} · budget {self.budget}"
+        head = f"{self.benchmark_version} · budget {self.budget}"
+        return head if self.scope is None else f"{head} · {self.scope}"
 
 
 def _headline_key(r):

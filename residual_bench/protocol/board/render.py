@@ -37,6 +37,7 @@ from pathlib import Path
 
 from ..aggregate import REGIMES
 from . import plots
+from .curve_board import CURVE_BUDGET_PREFIX, curve_groups
 from .entry import atomic_write, read_entries
 from .ranking import (
     MIN_RANKED_SEEDS,
@@ -88,7 +89,7 @@ def _columns(envs, ranked: bool) -> list[str]:
 
 def _cells(r, envs, ranked: bool, entries_link: str) -> list[list]:
     """One table row as span lists, in :func:`_columns` order."""
-    entry = [("link", r["name"], f"{entries_link}/{r['name']}.json")]
+    entry = [("link", r["name"], r.get("link") or f"{entries_link}/{r['name']}.json")]
     if r["provisional"]:
         entry += [" ", ("badge", _BADGE)]
     c = {"Rank": str(r["rank"]), "Entry": entry, "Budget": budget_label(r["budget"]),
@@ -111,6 +112,23 @@ def _table(rows, envs, ranked: bool, entries_link: str):
 
 def group_heading(g: BoardGroup) -> str:
     return g.title + (f" — {PIPELINE_CHECK_LABEL}" if g.pipeline_check else "")
+
+
+def _curve_note(g: BoardGroup) -> list:
+    """What a learning-curve group is (see :mod:`.curve_board`), and what it still lacks."""
+    steps = g.budget[len(CURVE_BUDGET_PREFIX):]
+    blocks = [("p", [
+        ("b", "Learning-curve runs"), f" at {steps} training steps on {g.scope}: each baseline "
+        "trained with the version's own recipe, its policy shipped at this checkpoint and its "
+        "paired episodes evaluated there (the fixed suite while it trained, the ramp and switch "
+        "suites afterwards, ", ("code", "residual-bench curves-eval"), "). Ranked within this env "
+        "only. A seed without every task at this checkpoint counts in the env and regime means, "
+        "not in the headline. Verify them with ", ("code", "residual-bench curves --verify N"),
+        "."], None)]
+    if g.missing:
+        blocks.append(("p", [f"Not trained to {steps} steps on {g.scope} yet: "
+                             + ", ".join(g.missing) + "."], None))
+    return blocks
 
 
 def _intro() -> list:
@@ -144,6 +162,8 @@ def layout(groups: list[BoardGroup], entries_link: str, plot_names: list[str]) -
         if g.pipeline_check:
             blocks.append(("p", [("b", PIPELINE_CHECK_LABEL.capitalize() + "."), " ",
                                  _PIPELINE_NOTE], "pipeline"))
+        if g.budget.startswith(CURVE_BUDGET_PREFIX):
+            blocks += _curve_note(g)
         for s in SECTIONS:
             rows = g.sections[s]
             if not rows and s != "ranked":
@@ -254,19 +274,39 @@ def to_html(blocks) -> str:
 # --------------------------------------------------------------------------- #
 
 
-def render_board(entries_dir, out_dir, *, default_version: str | None = None) -> list[Path]:
+def _rel(path, out_dir: Path) -> str:
+    return Path(os.path.relpath(Path(path).resolve(), out_dir.resolve())).as_posix()
+
+
+def render_board(entries_dir, out_dir, *, default_version: str | None = None, curves_dir=None,
+                 curve_checkpoints=None) -> list[Path]:
     """Render the board of the entries in ``entries_dir`` into ``out_dir``
     (README.md, index.html, diff_by_task.png, heatmap_<env>.png); return the
     paths written.  Plots are skipped when there are no entries.
-    ``default_version`` (default: the latest) is shown first."""
+    ``default_version`` (default: the latest) is shown first.
+
+    With ``curves_dir`` (a learning-curve folder of the default version, e.g.
+    ``leaderboard/curves/v2``) the board first shows its runs at
+    ``curve_checkpoints`` (default: the standard budget's steps), one group per
+    env (:mod:`.curve_board`), and links its learning-curve plots."""
     entries = read_entries(entries_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     groups = board_groups(entries, default_version)
-    link = Path(os.path.relpath(Path(entries_dir).resolve(), out_dir.resolve())).as_posix()
+    curve_plots = []
+    if curves_dir is not None:
+        cgroups = curve_groups(curves_dir, curve_checkpoints, version=default_version,
+                               link=_rel(Path(curves_dir) / "summary.csv", out_dir))
+        groups = cgroups + groups
+        envs = []
+        for g in cgroups:
+            envs += [g.scope] if g.scope not in envs else []
+        curve_plots = [_rel(Path(curves_dir) / f"curve_{env}.png", out_dir) for env in envs
+                       if (Path(curves_dir) / f"curve_{env}.png").is_file()]
+    link = _rel(entries_dir, out_dir)
     written = [atomic_write(out_dir / name, data)
                for name, data in plots.board_plots(groups)]
-    names = [p.name for p in written]
+    names = [p.name for p in written] + curve_plots
     blocks = layout(groups, link, names)
     return [atomic_write(out_dir / "README.md", to_markdown(blocks)),
             atomic_write(out_dir / "index.html", to_html(blocks))] + written
@@ -276,7 +316,7 @@ def render_board(entries_dir, out_dir, *, default_version: str | None = None) ->
 # Parse
 # --------------------------------------------------------------------------- #
 
-_GROUP_RE = re.compile(r"^(?P<version>\S+) · budget (?P<budget>\S+)"
+_GROUP_RE = re.compile(r"^(?P<version>\S+) · budget (?P<budget>\S+)(?: · (?P<scope>\S+))?"
                        rf"(?: — {re.escape(PIPELINE_CHECK_LABEL)})?$")
 _LINK_RE = re.compile(r"^\[(?P<name>[^\]]+)\]\([^)]*\)")
 _HEAD_RE = re.compile(r"^(?P<iqm>-?\d+(?:\.\d+)?)\s*\[(?:(?P<lo>-?\d+(?:\.\d+)?),\s*"
@@ -335,7 +375,7 @@ def parse_board(readme_text: str) -> list[dict]:
         line = line.strip()
         if line.startswith("## "):
             m = _GROUP_RE.match(line[3:].strip())
-            group = (m["version"], m["budget"]) if m else None
+            group = (m["version"], m["budget"], m["scope"]) if m else None
             section = cols = None
             continue
         if line.startswith("### "):
@@ -350,5 +390,5 @@ def parse_board(readme_text: str) -> list[dict]:
             continue
         if all(re.fullmatch(r":?-{3,}:?", x) for x in cells):
             continue
-        rows.append(_parse_row(cols, cells, group[0], group[1], section))
+        rows.append(dict(_parse_row(cols, cells, group[0], group[1], section), scope=group[2]))
     return rows

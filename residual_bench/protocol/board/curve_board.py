@@ -1,0 +1,160 @@
+"""The board's learning-curve groups: the curve runs at one checkpoint, ranked per env.
+
+The benchmark's long training runs are its learning curves
+(:mod:`residual_bench.protocol.curves`): each built-in baseline trained with the
+version's own recipe (the ``standard`` budget's replay and evaluation seeds) on a
+mixture, its policy shipped at every checkpoint, its paired episodes stored -- on
+the fixed suite while it trained, on the ramp and switch suites afterwards
+(:mod:`residual_bench.protocol.curve_evals`). At checkpoint ``C`` a curve run *is*
+a training run of ``C`` steps (it stops at the first episode boundary at or after
+``C``, as a run of ``C`` steps does), so the board reads rows from them:
+
+* **runs**: the curve folder's runs that count (``curves.live_runs``: one per
+  training lineage) of the version's own recipe -- no ``--hyperparameters``
+  (those are recipe probes, ``leaderboard/curves/RECIPE.md``) -- that reached ``C``;
+* **entries**: one per (env, baseline, mixture), named by the baseline (its
+  ``entry``), with `` (<mixture>)`` appended when it was trained on a mixture
+  its manifest does not name (``curves --mixture``); its runs' episodes at ``C`` -- every task a run has there --
+  go into an in-memory results store, and the entry's statistics are
+  :func:`residual_bench.protocol.aggregate.aggregate` over them, the same
+  numbers as every other board entry (headline over the training seeds present
+  in every task: a seed without the ramp and switch episodes at ``C`` is dropped
+  from the headline and shown in the per-env and per-regime means only);
+* **groups**: one per (version, env), budget ``curve-<C>`` (:func:`curve_budget`),
+  ranked by :func:`ranking.board_groups`' rules (at least 3 seeds in every cell,
+  privileged runs -- measured, the run file's ``privileged_used`` -- shown apart);
+* **missing**: the built-in baselines with no run at ``C`` on the env, named under
+  the group, so the board says what is still to train.
+
+Verification is the curves': ``residual-bench curves --verify N`` re-runs ``N``
+paired episodes per checkpoint of every run from its shipped policy.
+"""
+
+from __future__ import annotations
+
+import os
+
+from residual_bench import benchmark
+from residual_bench._resources import data_dir
+
+from ..aggregate import aggregate, env_sort_key
+from ..store import ResultsStore
+from .ranking import BoardGroup, board_groups
+
+__all__ = ["CURVE_BUDGET_PREFIX", "curve_budget", "default_checkpoints", "builtin_baselines",
+           "curve_entries", "curve_groups"]
+
+CURVE_BUDGET_PREFIX = "curve-"
+
+
+def curve_budget(checkpoint: int) -> str:
+    """The budget label of the curve runs at ``checkpoint`` training steps: ``curve-100000``."""
+    return f"{CURVE_BUDGET_PREFIX}{int(checkpoint)}"
+
+
+def default_checkpoints(version=None) -> tuple[int, ...]:
+    """The checkpoints the board shows by default: the ``standard`` budget's training steps."""
+    return (int(benchmark.protocol(version).budget("standard").train_steps),)
+
+
+def builtin_baselines() -> list[str]:
+    """The built-in baselines' names (the folders of ``agents/baselines``), sorted."""
+    root = data_dir("agents") / "baselines"
+    return sorted(p.name for p in root.iterdir() if (p / "submission.toml").is_file())
+
+
+def _checkpoint(value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"a curve checkpoint must be a positive int (training steps), got {value!r}")
+    return value
+
+
+def _own_mixtures(entry: str) -> tuple[str, ...]:
+    from ..submission import load_manifest
+
+    folder = data_dir("agents") / "baselines" / entry
+    return tuple(load_manifest(folder).mixtures) if (folder / "submission.toml").is_file() else ()
+
+
+def _entry_name(spec, own_mixtures):
+    """The baseline's name, with `` (<mixture>)`` when it was trained on a mixture its
+    manifest does not name (``--mixture``)."""
+    name = spec["entry"]
+    return name if spec["mixture"] in own_mixtures else f"{name} ({spec['mixture']})"
+
+
+def curve_entries(curves_dir, checkpoint: int, *, version=None, link=None) -> list[dict]:
+    """Entry dicts (the fields :func:`ranking.entry_row` reads) of the curve runs under
+    ``curves_dir`` at ``checkpoint``, one per (env, baseline, mixture), sorted by env
+    then name (see the module doc). ``link`` is what an entry's name links to."""
+    checkpoint = _checkpoint(checkpoint)
+    version = benchmark.normalize_version(version)
+    budget = curve_budget(checkpoint)
+    from .. import curves      # the training side, imported only when curves are read
+
+    by_entry: dict = {}
+    own: dict = {}
+    for status, rows in curves.live_runs(curves_dir):
+        spec = status["spec"]
+        if spec["benchmark_version"] != version or spec.get("hyperparameters"):
+            continue
+        eps = [r for r in rows if int(r["checkpoint"]) == checkpoint]
+        if not eps:
+            continue
+        if spec["entry"] not in own:
+            own[spec["entry"]] = _own_mixtures(spec["entry"])
+        key = (spec["env"], _entry_name(spec, own[spec["entry"]]))
+        by_entry.setdefault(key, []).append((status, spec, eps))
+    out = []
+    for (env, name), runs in sorted(by_entry.items(), key=lambda kv: (env_sort_key(kv[0][0]), kv[0][1])):
+        with ResultsStore(":memory:") as store:
+            privileged_runs = []
+            for status, spec, eps in runs:
+                used = status.get("privileged_used")
+                run_key = spec.get("run_key") or eps[0]["run_key"]
+                rid = store.record_run(
+                    {"entry": name, "env": env, "mixture": spec["mixture"],
+                     "representation": spec["representation"], "seed": int(spec["seed"]),
+                     "budget": budget, "benchmark_version": version,
+                     "code_version": status.get("code_version"),
+                     "identity": {"curve_run": run_key, "checkpoint": checkpoint},
+                     "privileged_used": None if used is None else bool(used)},
+                    [{"task": e["task"], "eval_seed": int(e["eval_seed"]),
+                      "return_residual": float(e["return_residual"]),
+                      "return_expert": float(e["return_expert"])} for e in eps])
+                if used:
+                    privileged_runs.append(rid)
+            agg = aggregate(store, name)
+        out.append({
+            "schema_version": 2, "entry": name, "benchmark_version": version, "date": "—",
+            "manifest": {"name": name, "kind": "representation", "budget": budget,
+                         "benchmark_version": version, "train_seeds": agg["train_seeds"],
+                         "privileged": False},
+            "aggregates": agg, "n_episodes": agg["n_episodes"],
+            "run_ids": sorted(spec.get("run_key") or eps[0]["run_key"] for _, spec, eps in runs),
+            "privileged": bool(privileged_runs), "privileged_runs": sorted(privileged_runs),
+            "env": env, "link": link,
+        })
+    return out
+
+
+def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None) -> list[BoardGroup]:
+    """One :class:`BoardGroup` per (checkpoint, env) with curve runs there, larger
+    checkpoints first, envs in the benchmark's order; each names the built-in
+    baselines still missing on its env (``missing``). No runs: ``[]``."""
+    version = benchmark.normalize_version(version)
+    if not os.path.isdir(os.path.join(curves_dir, "runs")):
+        return []
+    cps = default_checkpoints(version) if checkpoints is None else [_checkpoint(c) for c in checkpoints]
+    groups = []
+    baselines = builtin_baselines()
+    for cp in sorted(set(cps), reverse=True):
+        entries = curve_entries(curves_dir, cp, version=version, link=link)
+        for env in sorted({e["env"] for e in entries}, key=env_sort_key):
+            mine = [e for e in entries if e["env"] == env]
+            (g,) = board_groups(mine, default_version=version)
+            trained = {e["entry"].split(" (", 1)[0] for e in mine}
+            g.scope = env
+            g.missing = [b for b in baselines if b not in trained]
+            groups.append(g)
+    return groups

@@ -1,0 +1,104 @@
+"""The board's learning-curve groups: curve runs at a checkpoint, ranked per env."""
+
+import numpy as np
+import pytest
+
+from residual_bench.protocol.board.curve_board import (
+    builtin_baselines,
+    curve_budget,
+    curve_entries,
+    curve_groups,
+    default_checkpoints,
+)
+from residual_bench.protocol.board.render import parse_board, render_board
+
+TASKS = ("hopper/clean-v2", "hopper/nonlinear-v2")
+
+
+@pytest.fixture
+def curves_dir(tmp_path, write_curve_run):
+    out = tmp_path / "leaderboard" / "curves" / "v2"
+    runs = out / "runs"
+    runs.mkdir(parents=True)
+    for seed in range(3):
+        write_curve_run(runs, f"raw{seed}", "raw", seed, {50000: [0.0], 100000: [10.0, 30.0]}, tasks=TASKS)
+        write_curve_run(runs, f"arg{seed}", "action_rg", seed, {50000: [0.0], 100000: [200.0 + seed]},
+                        tasks=TASKS)
+        write_curve_run(runs, f"orc{seed}", "oracle", seed, {100000: [500.0]}, tasks=TASKS,
+                        privileged_used=True)
+    # two seeds only: listed, not ranked
+    for seed in range(2):
+        write_curve_run(runs, f"prg{seed}", "phase_rg", seed, {100000: [900.0]}, tasks=TASKS)
+    # never on the board: a recipe probe, a run that stopped at 50k (absent at 100k)
+    write_curve_run(runs, "probe", "rg", 0, {100000: [5000.0]}, tasks=TASKS,
+                    hyperparameters={"sac": {"delta_l2": 0.1}})
+    write_curve_run(runs, "short", "moments", 0, {50000: [7000.0]}, tasks=TASKS)
+    # the safe-mix baseline on its own mixture, and history trained on it by --mixture
+    write_curve_run(runs, "hsm", "history_safe_mix", 0, {100000: [-1.0]}, mixture="train-safe-mix", tasks=TASKS)
+    write_curve_run(runs, "hmx", "history", 0, {100000: [-2.0]}, mixture="train-safe-mix", tasks=TASKS)
+    # another env: its own group
+    write_curve_run(runs, "w0", "raw", 0, {100000: [-50.0]}, env="walker2d",
+                    tasks=("walker2d/clean-v2", "walker2d/mismatch-v2"))
+    return out
+
+
+def test_entries_are_the_aggregates_of_the_runs_at_the_checkpoint(curves_dir):
+    entries = {(e["env"], e["entry"]): e for e in curve_entries(curves_dir, 100000, version="v2")}
+    assert sorted(entries) == [
+        ("hopper", "action_rg"), ("hopper", "history (train-safe-mix)"), ("hopper", "history_safe_mix"),
+        ("hopper", "oracle"), ("hopper", "phase_rg"), ("hopper", "raw"), ("walker2d", "raw")]
+    raw = entries[("hopper", "raw")]
+    agg = raw["aggregates"]
+    assert raw["manifest"]["budget"] == curve_budget(100000) == "curve-100000"
+    assert agg["n_runs"] == 3 and agg["train_seeds"] == [0, 1, 2] and agg["n_episodes"] == 3 * 2 * 2
+    assert agg["per_env"]["hopper"]["mean_diff"] == pytest.approx(20.0)   # the 50k episodes never enter
+    assert agg["headline"]["n_runs"] == 3 and raw["run_ids"] == ["raw0", "raw1", "raw2"]
+    assert not raw["privileged"] and entries[("hopper", "oracle")]["privileged"]
+    assert entries[("hopper", "oracle")]["privileged_runs"]
+    arg = entries[("hopper", "action_rg")]["aggregates"]
+    (nl,) = [g for g in arg["groups"] if g["task"] == "hopper/nonlinear-v2"]
+    assert nl["run_diffs"] == [200.0, 201.0, 202.0] and nl["mean"] == pytest.approx(np.mean([200, 201, 202]))
+    # at 50k only the runs that have episodes there
+    at50 = {(e["env"], e["entry"]) for e in curve_entries(curves_dir, 50000, version="v2")}
+    assert at50 == {("hopper", "raw"), ("hopper", "action_rg"), ("hopper", "moments")}
+
+
+def test_groups_rank_per_env_privileged_apart_and_name_what_is_missing(curves_dir):
+    groups = curve_groups(curves_dir, version="v2")
+    assert default_checkpoints("v2") == (100000,)
+    assert [g.title for g in groups] == ["v2 · budget curve-100000 · hopper", "v2 · budget curve-100000 · walker2d"]
+    hopper, walker = groups
+    assert [(r["name"], r["rank"]) for r in hopper.sections["ranked"]] == [("action_rg", 1), ("raw", 2)]
+    assert [r["name"] for r in hopper.sections["privileged"]] == ["oracle"]
+    assert {r["name"] for r in hopper.sections["few_seeds"]} == {
+        "phase_rg", "history_safe_mix", "history (train-safe-mix)"}
+    assert "raw" not in hopper.missing and "history" not in hopper.missing
+    assert "rg" in hopper.missing and "moments" in hopper.missing          # probe and 50k-only runs do not count
+    assert set(hopper.missing) < set(builtin_baselines()) and "raw" in builtin_baselines()
+    assert [r["name"] for r in walker.sections["few_seeds"]] == ["raw"] and not walker.sections["ranked"]
+    assert [g.title for g in curve_groups(curves_dir, [50000, 100000], version="v2")] == [
+        "v2 · budget curve-100000 · hopper", "v2 · budget curve-100000 · walker2d", "v2 · budget curve-50000 · hopper"]
+    with pytest.raises(ValueError, match="positive int.*'100k'"):
+        curve_groups(curves_dir, ["100k"], version="v2")
+    assert curve_groups(curves_dir.parent / "nothing", version="v2") == []
+
+
+def test_the_board_shows_the_curve_groups_first_and_parses_back(tmp_path, curves_dir):
+    board = curves_dir.parent.parent
+    (curves_dir / "curve_hopper.png").write_bytes(b"png")
+    render_board(board / "entries", board, curves_dir=curves_dir)
+    md = (board / "README.md").read_text()
+    rows = parse_board(md)
+    assert [(r["scope"], r["budget"], r["section"], r["rank"], r["name"]) for r in rows[:3]] == [
+        ("hopper", "curve-100000", "ranked", 1, "action_rg"), ("hopper", "curve-100000", "ranked", 2, "raw"),
+        ("hopper", "curve-100000", "few_seeds", None, "phase_rg")]
+    assert rows[-1]["scope"] == "walker2d" and rows[-1]["n_seeds"] == 1
+    assert "Not trained to 100000 steps on hopper yet: action_moments" in md
+    assert "](curves/v2/summary.csv)" in md and "![curve_hopper](curves/v2/curve_hopper.png)" in md
+    assert (board / "heatmap_hopper.png").is_file() and (board / "index.html").is_file()
+    # the CLI finds <out>/curves/<version> by itself
+    from residual_bench.cli import main
+
+    (board / "README.md").unlink()
+    assert main(["board", "--out", str(board)]) == 0
+    assert (board / "README.md").read_text() == md
