@@ -154,7 +154,8 @@ def _cmd_curves(args):
 
     out = args.out or curves.default_out(args.version)
     if not args.collect_only:
-        specs = curves.curve_specs(args.envs.split(","), args.representations.split(","),
+        reps = curves.builtin_baselines() if args.representations == "all" else args.representations.split(",")
+        specs = curves.curve_specs(args.envs.split(","), reps,
                                    [int(s) for s in args.seeds.split(",")],
                                    [int(c) for c in args.checkpoints.split(",")], mixture=args.mixture,
                                    version=args.version, eval_episodes=args.eval_episodes,
@@ -355,10 +356,13 @@ def build_parser():
     cv = sub.add_parser("curves", help="learning curves: paired diff vs training steps, evaluated "
                         "during training, for built-in baselines")
     cv.add_argument("--envs", default="hopper")
-    cv.add_argument("--representations", default="raw,action_rg,oracle")
+    cv.add_argument("--representations", default="raw,action_rg,oracle",
+                    help="comma-separated built-in baselines, or 'all'")
     cv.add_argument("--seeds", default="0,1,2", help="training seeds")
     cv.add_argument("--checkpoints", default="25000,50000,100000")
-    cv.add_argument("--mixture", default="train-mixed")
+    cv.add_argument("--mixture", default=None,
+                    help="training mixture of every run (default: each baseline's own, e.g. train-safe-mix "
+                         "for history_safe_mix)")
     cv.add_argument("--eval-episodes", type=int, default=5, help="paired episodes per task per checkpoint")
     cv.add_argument("--suites", default="eval-fixed")
     cv.add_argument("--version", default=None)

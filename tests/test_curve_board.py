@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 
 from residual_bench.protocol.board.curve_board import (
-    builtin_baselines,
     curve_budget,
     curve_entries,
     curve_groups,
     default_checkpoints,
 )
 from residual_bench.protocol.board.render import parse_board, render_board
+from residual_bench.protocol.curves import builtin_baselines
 
 TASKS = ("hopper/clean-v2", "hopper/nonlinear-v2")
 

@@ -79,6 +79,19 @@ def test_curve_keys_follow_the_run_identity():
     assert len(keys) == 4
     assert a[0]["identity"]["train_steps"] == 600
     assert a[0]["run_key"] == curves.curve_specs(["hopper"], ["raw"], [0], [300, 600])[0]["run_key"]
+    # the plain default mixture is the one the committed runs name explicitly: their keys do not move
+    assert a[0]["run_key"] == curves.curve_specs(["hopper"], ["raw"], [0], [300, 600],
+                                                 mixture="train-mixed")[0]["run_key"]
+
+
+def test_each_baseline_trains_on_its_own_mixture_unless_one_is_asked_for():
+    own = curves.curve_specs(["hopper"], ["history_safe_mix", "raw"], [0], [300])
+    assert [(s["entry"], s["mixture"]) for s in own] == [("history_safe_mix", "train-safe-mix"),
+                                                         ("raw", "train-mixed")]
+    asked = curves.curve_specs(["hopper"], ["history_safe_mix", "raw"], [0], [300], mixture="train-stress")
+    assert {s["mixture"] for s in asked} == {"train-stress"}
+    with pytest.raises(ValueError, match="unknown mixture.*'train-mix'.*allowed"):
+        curves.curve_specs(["hopper"], ["raw"], [0], [300], mixture="train-mix")
 
 
 def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_path):

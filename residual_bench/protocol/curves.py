@@ -57,7 +57,7 @@ __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "ru
            "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
            "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
            "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
-           "largest_shared_checkpoint"]
+           "largest_shared_checkpoint", "builtin_baselines"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -84,6 +84,12 @@ def _merge(base, over):
     for k, v in over.items():
         out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
+
+
+def builtin_baselines():
+    """The built-in baselines' names (the folders of ``agents/baselines``), sorted."""
+    root = data_dir("agents") / "baselines"
+    return sorted(p.name for p in root.iterdir() if (p / "submission.toml").is_file())
 
 
 def check_suites(suites, version):
@@ -114,10 +120,14 @@ def largest_shared_checkpoint(reached):
     return max(twice or counts)
 
 
-def curve_specs(envs, representations, seeds, checkpoints, *, mixture="train-mixed", version=None,
+def curve_specs(envs, representations, seeds, checkpoints, *, mixture=None, version=None,
                 eval_episodes=5, suites=("eval-fixed",), hyperparameters=None):
     """One curve run spec per env x representation x seed (seed-major order:
     every representation's seed 0 first, so partial sweeps compare like with like).
+
+    ``mixture`` (None: each baseline's own, the first its manifest names -- so
+    ``history_safe_mix`` trains on ``train-safe-mix`` and ``raw`` on ``train-mixed``)
+    is the training mixture of every run.
 
     ``hyperparameters`` (e.g. ``{"sac": {"critic_layer_norm": True}}`` or
     ``{"encoder": {"rg2d": "band"}}``) are merged over each baseline's own;
@@ -142,10 +152,10 @@ def curve_specs(envs, representations, seeds, checkpoints, *, mixture="train-mix
             for rep in representations:
                 folder = root / rep
                 if not folder.is_dir():
-                    raise ValueError(f"unknown baseline {rep!r}; available: "
-                                     f"{sorted(p.name for p in root.iterdir())}")
-                man = submission.adapt_manifest(submission.load_manifest(folder), CURVE_BUDGET, [env], [mixture],
-                                      seeds=[seed], version=version)
+                    raise ValueError(f"unknown baseline {rep!r}; available: {builtin_baselines()}")
+                man = submission.load_manifest(folder)
+                mix = mixture or (man.mixtures or P.default_mixtures)[0]
+                man = submission.adapt_manifest(man, CURVE_BUDGET, [env], [mix], seeds=[seed], version=version)
                 if hyperparameters:
                     man = dataclasses.replace(man, hyperparameters=_merge(man.hyperparameters,
                                                                           hyperparameters))

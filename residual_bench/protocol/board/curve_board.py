@@ -41,8 +41,7 @@ from ..aggregate import aggregate, env_sort_key
 from ..store import ResultsStore
 from .ranking import BoardGroup, board_groups
 
-__all__ = ["CURVE_BUDGET_PREFIX", "curve_budget", "default_checkpoints", "builtin_baselines",
-           "curve_entries", "curve_groups"]
+__all__ = ["CURVE_BUDGET_PREFIX", "curve_budget", "default_checkpoints", "curve_entries", "curve_groups"]
 
 CURVE_BUDGET_PREFIX = "curve-"
 
@@ -55,12 +54,6 @@ def curve_budget(checkpoint: int) -> str:
 def default_checkpoints(version=None) -> tuple[int, ...]:
     """The checkpoints the board shows by default: the ``standard`` budget's training steps."""
     return (int(benchmark.protocol(version).budget("standard").train_steps),)
-
-
-def builtin_baselines() -> list[str]:
-    """The built-in baselines' names (the folders of ``agents/baselines``), sorted."""
-    root = data_dir("agents") / "baselines"
-    return sorted(p.name for p in root.iterdir() if (p / "submission.toml").is_file())
 
 
 def _checkpoint(value) -> int:
@@ -146,6 +139,8 @@ def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None) -> li
     if not os.path.isdir(os.path.join(curves_dir, "runs")):
         return []
     cps = default_checkpoints(version) if checkpoints is None else [_checkpoint(c) for c in checkpoints]
+    from ..curves import builtin_baselines
+
     groups = []
     baselines = builtin_baselines()
     for cp in sorted(set(cps), reverse=True):
