@@ -243,7 +243,7 @@ def _cmd_curves_eval(args):
     split = lambda v: v.split(",") if v else None  # noqa: E731
     cps = [int(c) for c in args.checkpoints.split(",")] if args.checkpoints else None
     got = curve_evals.evaluate_more(out, args.suites.split(","), checkpoints=cps, envs=split(args.envs),
-                                    representations=split(args.representations))
+                                    representations=split(args.representations), episodes=args.episodes)
     curves.collect(out)
     print(f"evaluated {got['runs']} run checkpoint(s) on more tasks: {got['episodes']} paired episodes added "
           f"under {out}/evals/; per-task tables in {out}/BUDGETS.md")
@@ -351,6 +351,9 @@ def build_parser():
     ce.add_argument("--envs", default=None, help="only these envs (default all)")
     ce.add_argument("--representations", default=None, help="only these (default all)")
     ce.add_argument("--checkpoints", default=None, help="at these checkpoints (default each run's last)")
+    ce.add_argument("--episodes", type=int, default=None,
+                    help="paired episodes per task (default each run's own, 5); more adds evaluation seeds on "
+                         "every task of the suites, e.g. 10 with --suites eval-fixed,eval-ramp,eval-switch")
     ce.add_argument("--version", default=None)
     ce.set_defaults(func=_cmd_curves_eval)
     cv = sub.add_parser("curves", help="learning curves: paired diff vs training steps, evaluated "

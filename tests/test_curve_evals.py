@@ -10,8 +10,8 @@ from residual_bench.protocol import core, curve_evals, curves
 from residual_bench.protocol.verify import VerificationError
 
 
-def _tiny(tasks):
-    (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [300], eval_episodes=1)
+def _tiny(tasks, episodes=1):
+    (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [300], eval_episodes=episodes)
     spec = dict(spec, eval_tasks=list(tasks))
     spec["hyperparameters"] = dict(spec["hyperparameters"],
                                    sac={"min_replay_size": 200, "batch_size": 16, "hidden_sizes": [16, 16]})
@@ -60,6 +60,37 @@ def test_a_later_evaluation_equals_evaluating_while_training_and_is_verified(tmp
     open(path, "w").write("\n".join([text[0], ",".join(cells)] + text[2:]) + "\n")
     with pytest.raises(VerificationError, match="later evaluation"):
         curves.verify_curves(out, sample=len(fixed), log=lambda m: None)
+
+
+def test_more_episodes_add_evaluation_seeds_on_every_task_and_leave_the_curve_alone(tmp_path):
+    from residual_bench.registry import suite
+
+    fixed = [t for t in suite("v2/eval-fixed") if t.startswith("hopper/")][:3]
+    # the same training evaluated on 2 seeds while training, and on 1 then 2 more afterwards
+    full, one = _tiny(fixed, episodes=2), _tiny(fixed[:1])
+    curves.run_curves([full], str(tmp_path / "full"), log=lambda m: None)
+    out = str(tmp_path / "one")
+    curves.run_curves([one], out, log=lambda m: None)
+    before = curves.collect(out)
+    got = curve_evals.evaluate_more(out, ["eval-fixed"], episodes=2, log=lambda m: None)
+    n_fixed = len([t for t in suite("v2/eval-fixed") if t.startswith("hopper/")])
+    assert got["episodes"] == 2 * n_fixed - 1                 # every task x 2 seeds, less the one it had
+    later = _rows(f"{out}/evals/{one['run_key']}.csv")
+    during = _rows(f"{tmp_path}/full/runs/{full['run_key']}.csv")
+    shared = [k for k in later if k in during]
+    assert len(shared) == 2 * len(fixed) - 1 and all(later[k] == during[k] for k in shared)
+    status = json.loads(open(f"{out}/evals/{one['run_key']}.json").read())
+    assert sorted(tuple(ev["eval_seeds"]) for ev in status["evaluations"]) == [(10000, 10001), (10001,)]
+    assert curve_evals.evaluate_more(out, ["eval-fixed"], episodes=2, log=lambda m: None)["episodes"] == 0
+    # the curve pools the run's own seed only; the readers see every episode
+    after = curves.collect(out)
+    assert [r["episodes"] for r in after] == [n_fixed] and [r["episodes"] for r in before] == [1]
+    ((_, rows),) = curves.live_runs(out)
+    assert len(rows) == 2 * n_fixed
+    rep = curves.verify_curves(out, sample=3, log=lambda m: None)
+    assert rep["later"]["evaluations"] == 2 and rep["later"]["this_platform"] == rep["later"]["episodes"]
+    with pytest.raises(ValueError, match="episodes must be a positive int.*0"):
+        curve_evals.evaluate_more(out, ["eval-fixed"], episodes=0)
 
 
 def test_bad_arguments_are_named(tmp_path):

@@ -12,8 +12,13 @@ The episodes go to ``evals/<key>.csv`` (the run CSV's columns), and
 ``evals/<key>.json`` records, per evaluation, the checkpoint, the tasks, the
 evaluation seeds (the run's own), the policy's sha256, the platform and the
 code version. They are the run's episodes on those tasks for every reader
-(``curves.live_runs``, the per-task tables, ``reproduce``); the curve summary
-and the budget rule pool the fixed suite only, so they never move a curve.
+(``curves.live_runs``, the per-task tables, ``reproduce``, the board); the curve
+summary, the budget rule and the recipe table pool the fixed suite on each run's
+own evaluation seeds only (``curves.own_seeds``), so ramp, switch and extra seeds
+never move a curve (a fixed task a run did not evaluate while training does enter
+it, on the run's own seeds).
+``episodes`` beyond a run's own count (e.g. 10 where it trained with 5, the
+standard budget's count) adds evaluation seeds on every task of the suites.
 ``curves --verify`` re-runs a sample of them too (exactly where their platform
 is this one). A task a run already has episodes for at a checkpoint is never
 evaluated twice.
@@ -24,23 +29,41 @@ from __future__ import annotations
 import os
 import time
 
+import residual_bench.benchmark as benchmark
 from residual_bench.agents import checkpoint
 from residual_bench.protocol import core, curves, platform
 
 __all__ = ["evaluate_more"]
 
 
-def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=None, log=print):
+def _missing_by_seeds(tasks, seeds, seen, cp):
+    """``{missing seeds: [tasks]}``: each task of ``tasks`` grouped by the seeds of
+    ``seeds`` it has no episode for at checkpoint ``cp`` (``seen``: ``(cp, task, seed)``)."""
+    groups = {}
+    for t in tasks:
+        miss = tuple(s for s in seeds if (cp, t, s) not in seen)
+        if miss:
+            groups.setdefault(miss, []).append(t)
+    return groups
+
+
+def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=None, episodes=None,
+                  log=print):
     """Evaluate the runs under ``out`` at their finished ``checkpoints`` (default:
-    each run's last) on the tasks of ``suites`` they have no episodes for (module
-    doc); ``envs`` / ``representations`` select runs. Returns ``{"runs", "episodes"}``
-    (what was added)."""
+    each run's last) on the tasks of ``suites`` and the evaluation seeds they have no
+    episodes for (module doc); ``envs`` / ``representations`` select runs.
+    ``episodes`` (default: each run's own count) paired episodes per task: the
+    version's first ``episodes`` evaluation seeds, so more than a run's own count adds
+    seeds on every task, the ones it evaluated while training included. Returns
+    ``{"runs", "episodes"}`` (what was added)."""
     from residual_bench.protocol import verify as V
 
     if isinstance(suites, str) or not suites:
         raise ValueError(f"suites must be a non-empty list of suite names, got {suites!r}")
     if checkpoints is not None:
         checkpoints = curves.positive_ints("checkpoints", checkpoints)
+    if episodes is not None and (isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1):
+        raise ValueError(f"episodes must be a positive int (paired episodes per task), got {episodes!r}")
     runs = curves.live_runs(out)
     if not runs:
         raise ValueError(f"no curve runs under {out!r} (expected {os.path.join(out, 'runs')}/)")
@@ -55,16 +78,22 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
         at = done[-1:] if checkpoints is None else [c for c in done if c in checkpoints]
         if not at:
             continue
-        row, rspec, factory = curves.run_row(key, spec)
-        seen = {(int(r["checkpoint"]), r["task"]) for r in rows}
+        seeds = [int(s) for s in spec["eval_seeds"]]
+        if episodes is not None:
+            base = benchmark.protocol(spec["benchmark_version"]).eval_seed_base
+            seeds = [base + i for i in range(episodes)]
+        seen = {(int(r["checkpoint"]), r["task"], int(r["eval_seed"])) for r in rows}
+        row = rspec = factory = None
         ext, ext_rows = curves.extras(out, key)
         ext = ext or {"run_key": key, "evaluations": []}
         label = f"{spec['env']}/{spec['mixture']}/{spec['representation']}/seed{spec['seed']}"
         for cp in at:
-            tasks = [t for t in curves.env_tasks(spec["benchmark_version"], spec["env"], suites)
-                     if (cp, t) not in seen]
-            if not tasks:
+            todo = _missing_by_seeds(curves.env_tasks(spec["benchmark_version"], spec["env"], suites),
+                                     seeds, seen, cp)
+            if not todo:
                 continue
+            if row is None:
+                row, rspec, factory = curves.run_row(key, spec)
             path = os.path.join(out, "policies", key, f"{cp}.msgpack")
             sha = status["policy_sha256"][str(cp)]
             try:
@@ -73,29 +102,33 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
                 raise V.VerificationError(f"curve run {key} @ {cp}: {exc}") from None
             with open(path, "rb") as f:
                 policy = f.read()
-            t0 = time.time()
-            espec = dict(spec, eval_tasks=tasks)
-            expert_rets = curves.cached_expert_returns(espec, out, log)
-            actor = V.residual_actor(row, policy, rspec, factory, tasks[0], int(spec["eval_seeds"][0]))
-            episodes, _ = core.evaluate_paired(rspec, actor, tasks, spec["eval_seeds"], factory, expert_rets)
-            for ep in episodes:
-                ext_rows.append({"benchmark_version": spec["benchmark_version"], "env": spec["env"],
-                                 "mixture": spec["mixture"], "representation": spec["representation"],
-                                 "seed": spec["seed"], "checkpoint": cp, "steps": status["steps"][str(cp)],
-                                 "task": ep["task"], "eval_seed": ep["eval_seed"],
-                                 "return_residual": f"{ep['return_residual']:.4f}",
-                                 "return_expert": f"{ep['return_expert']:.4f}",
-                                 "diff": f"{ep['return_residual'] - ep['return_expert']:.4f}", "run_key": key})
-            ext["evaluations"].append({"checkpoint": cp, "tasks": tasks, "eval_seeds": list(spec["eval_seeds"]),
-                                       "policy_sha256": sha, "platform": platform.signature(),
-                                       "code_version": core.code_version(),
-                                       "wall_s": round(time.time() - t0, 1)})
-            js, cs = curves.extra_paths(out, key)
-            os.makedirs(os.path.dirname(js), exist_ok=True)
-            curves.write_csv(cs, curves.EPISODE_COLUMNS, ext_rows)   # episodes first: the json names them
-            curves.write_json(js, ext)
-            added_runs += 1
-            added_eps += len(episodes)
-            log(f"[curves] {label} @ {cp}: evaluated on {len(tasks)} more task(s) x {len(spec['eval_seeds'])} "
-                f"seed(s) in {time.time() - t0:.0f}s")
+            actor = None
+            for eval_seeds, tasks in todo.items():
+                t0 = time.time()
+                espec = dict(spec, eval_tasks=tasks, eval_seeds=list(eval_seeds))
+                expert_rets = curves.cached_expert_returns(espec, out, log)
+                if actor is None:
+                    actor = V.residual_actor(row, policy, rspec, factory, tasks[0], int(eval_seeds[0]))
+                eps, _ = core.evaluate_paired(rspec, actor, tasks, list(eval_seeds), factory, expert_rets)
+                for ep in eps:
+                    ext_rows.append({"benchmark_version": spec["benchmark_version"], "env": spec["env"],
+                                     "mixture": spec["mixture"], "representation": spec["representation"],
+                                     "seed": spec["seed"], "checkpoint": cp, "steps": status["steps"][str(cp)],
+                                     "task": ep["task"], "eval_seed": ep["eval_seed"],
+                                     "return_residual": f"{ep['return_residual']:.4f}",
+                                     "return_expert": f"{ep['return_expert']:.4f}",
+                                     "diff": f"{ep['return_residual'] - ep['return_expert']:.4f}",
+                                     "run_key": key})
+                ext["evaluations"].append({"checkpoint": cp, "tasks": tasks, "eval_seeds": list(eval_seeds),
+                                           "policy_sha256": sha, "platform": platform.signature(),
+                                           "code_version": core.code_version(),
+                                           "wall_s": round(time.time() - t0, 1)})
+                js, cs = curves.extra_paths(out, key)
+                os.makedirs(os.path.dirname(js), exist_ok=True)
+                curves.write_csv(cs, curves.EPISODE_COLUMNS, ext_rows)   # episodes first: the json names them
+                curves.write_json(js, ext)
+                added_runs += 1
+                added_eps += len(eps)
+                log(f"[curves] {label} @ {cp}: evaluated on {len(tasks)} more task(s) x {len(eval_seeds)} "
+                    f"seed(s) in {time.time() - t0:.0f}s")
     return {"runs": added_runs, "episodes": added_eps}

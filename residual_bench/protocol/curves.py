@@ -57,7 +57,7 @@ __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "ru
            "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
            "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
            "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
-           "largest_shared_checkpoint", "builtin_baselines"]
+           "largest_shared_checkpoint", "builtin_baselines", "own_seeds"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -718,7 +718,9 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
                                           f"policy {ev.get('policy_sha256')}, the run's is "
                                           f"{status['policy_sha256'].get(str(cp))}")
             elsewhere = platform.difference(ev.get("platform"))
-            eps = [r for r in ext_rows if int(r["checkpoint"]) == cp and r["task"] in ev["tasks"]]
+            ev_seeds = {int(x) for x in ev.get("eval_seeds", spec["eval_seeds"])}
+            eps = [r for r in ext_rows if int(r["checkpoint"]) == cp and r["task"] in ev["tasks"]
+                   and int(r["eval_seed"]) in ev_seeds]
             if not eps:
                 raise V.VerificationError(f"curve run {key} @ {cp}: its later evaluation on {ev['tasks']} has "
                                           "no episodes")
@@ -890,6 +892,15 @@ def _run_means(reps, rep, c):
     for e in reps.get(rep, {}).get(c, []):
         by_run.setdefault(e["run_key"], []).append(float(e["diff"]))
     return np.array([np.mean(v) for v in by_run.values()])
+
+
+def own_seeds(statuses, rows):
+    """The rows on their run's own evaluation seeds (its spec's): what it evaluated
+    while training, and later evaluations of other tasks on those seeds -- not the
+    extra seeds a later evaluation may add (``curves-eval --episodes``), so that a
+    curve pools one episode count per run and checkpoint. ``statuses``: ``{key: status}``."""
+    seeds = {k: {int(s) for s in st["spec"]["eval_seeds"]} for k, st in statuses.items()}
+    return [r for r in rows if int(r["eval_seed"]) in seeds.get(r["run_key"], ())]
 
 
 def fixed_suite(rows):
@@ -1066,7 +1077,7 @@ def collect(out):
     rows.sort(key=lambda r: (r["env"], r["mixture"], r["representation"], int(r["seed"]),
                              int(r["checkpoint"]), r["task"], int(r["eval_seed"])))
     write_csv(os.path.join(out, "curves.csv"), EPISODE_COLUMNS, rows)
-    fixed = fixed_suite(rows)
+    fixed = fixed_suite(own_seeds(statuses, rows))
     summary = _summaries(fixed, statuses)
     write_csv(os.path.join(out, "summary.csv"), SUMMARY_COLUMNS, summary)
     for env in sorted({r["env"] for r in summary}):

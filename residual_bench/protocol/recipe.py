@@ -34,6 +34,7 @@ def _by_seed(folder):
     out = {}
     for st, rows in curves.live_runs(folder):
         sp = st["spec"]
+        rows = curves.own_seeds({sp["run_key"]: st}, rows)     # probe and plain run on the same seeds
         out[(sp["env"], sp["mixture"], sp["representation"], int(sp["seed"]))] = (
             sp.get("hyperparameters") or {}, curves.fixed_suite(rows), rows, st.get("platform") or {})
     return out
