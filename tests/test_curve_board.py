@@ -54,7 +54,7 @@ def test_entries_are_the_aggregates_of_the_runs_at_the_checkpoint(curves_dir):
     assert agg["per_env"]["hopper"]["mean_diff"] == pytest.approx(20.0)   # the 50k episodes never enter
     assert agg["headline"]["n_runs"] == 3 and raw["run_ids"] == ["raw0", "raw1", "raw2"]
     assert not raw["privileged"] and entries[("hopper", "oracle")]["privileged"]
-    assert entries[("hopper", "oracle")]["privileged_runs"]
+    assert entries[("hopper", "oracle")]["privileged_runs"] == ["orc0", "orc1", "orc2"]
     arg = entries[("hopper", "action_rg")]["aggregates"]
     (nl,) = [g for g in arg["groups"] if g["task"] == "hopper/nonlinear-v2"]
     assert nl["run_diffs"] == [200.0, 201.0, 202.0] and nl["mean"] == pytest.approx(np.mean([200, 201, 202]))

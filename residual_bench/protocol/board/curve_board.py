@@ -62,11 +62,15 @@ def _checkpoint(value) -> int:
     return value
 
 
-def _own_mixtures(entry: str) -> tuple[str, ...]:
+def _declared(entry: str) -> tuple[tuple[str, ...], bool]:
+    """``(mixtures, privileged)`` that built-in baseline ``entry``'s manifest declares."""
     from ..submission import load_manifest
 
     folder = data_dir("agents") / "baselines" / entry
-    return tuple(load_manifest(folder).mixtures) if (folder / "submission.toml").is_file() else ()
+    if not (folder / "submission.toml").is_file():
+        return (), False
+    man = load_manifest(folder)
+    return tuple(man.mixtures), bool(man.privileged)
 
 
 def _entry_name(spec, own_mixtures):
@@ -76,17 +80,23 @@ def _entry_name(spec, own_mixtures):
     return name if spec["mixture"] in own_mixtures else f"{name} ({spec['mixture']})"
 
 
+def _run_key(spec, eps):
+    return spec.get("run_key") or eps[0]["run_key"]
+
+
 def curve_entries(curves_dir, checkpoint: int, *, version=None, link=None) -> list[dict]:
     """Entry dicts (the fields :func:`ranking.entry_row` reads) of the curve runs under
     ``curves_dir`` at ``checkpoint``, one per (env, baseline, mixture), sorted by env
-    then name (see the module doc). ``link`` is what an entry's name links to."""
+    then name (see the module doc). ``link`` is what an entry's name links to. A run
+    is privileged when its file says it was handed privileged information
+    (``privileged_used``) or, where the file does not say, when its manifest declares it."""
     checkpoint = _checkpoint(checkpoint)
     version = benchmark.normalize_version(version)
     budget = curve_budget(checkpoint)
     from .. import curves      # the training side, imported only when curves are read
 
     by_entry: dict = {}
-    own: dict = {}
+    declared: dict = {}
     for status, rows in curves.live_runs(curves_dir):
         spec = status["spec"]
         if spec["benchmark_version"] != version or spec.get("hyperparameters"):
@@ -94,29 +104,30 @@ def curve_entries(curves_dir, checkpoint: int, *, version=None, link=None) -> li
         eps = [r for r in rows if int(r["checkpoint"]) == checkpoint]
         if not eps:
             continue
-        if spec["entry"] not in own:
-            own[spec["entry"]] = _own_mixtures(spec["entry"])
-        key = (spec["env"], _entry_name(spec, own[spec["entry"]]))
+        if spec["entry"] not in declared:
+            declared[spec["entry"]] = _declared(spec["entry"])
+        key = (spec["env"], _entry_name(spec, declared[spec["entry"]][0]))
         by_entry.setdefault(key, []).append((status, spec, eps))
     out = []
     for (env, name), runs in sorted(by_entry.items(), key=lambda kv: (env_sort_key(kv[0][0]), kv[0][1])):
+        privileged_runs = []
         with ResultsStore(":memory:") as store:
-            privileged_runs = []
             for status, spec, eps in runs:
                 used = status.get("privileged_used")
-                run_key = spec.get("run_key") or eps[0]["run_key"]
-                rid = store.record_run(
+                if used is None:
+                    used = declared[spec["entry"]][1]
+                store.record_run(
                     {"entry": name, "env": env, "mixture": spec["mixture"],
                      "representation": spec["representation"], "seed": int(spec["seed"]),
                      "budget": budget, "benchmark_version": version,
                      "code_version": status.get("code_version"),
-                     "identity": {"curve_run": run_key, "checkpoint": checkpoint},
-                     "privileged_used": None if used is None else bool(used)},
+                     "identity": {"curve_run": _run_key(spec, eps), "checkpoint": checkpoint},
+                     "privileged_used": bool(used)},
                     [{"task": e["task"], "eval_seed": int(e["eval_seed"]),
                       "return_residual": float(e["return_residual"]),
                       "return_expert": float(e["return_expert"])} for e in eps])
                 if used:
-                    privileged_runs.append(rid)
+                    privileged_runs.append(_run_key(spec, eps))
             agg = aggregate(store, name)
         out.append({
             "schema_version": 2, "entry": name, "benchmark_version": version, "date": "—",
@@ -124,7 +135,7 @@ def curve_entries(curves_dir, checkpoint: int, *, version=None, link=None) -> li
                          "benchmark_version": version, "train_seeds": agg["train_seeds"],
                          "privileged": False},
             "aggregates": agg, "n_episodes": agg["n_episodes"],
-            "run_ids": sorted(spec.get("run_key") or eps[0]["run_key"] for _, spec, eps in runs),
+            "run_ids": sorted(_run_key(spec, eps) for _, spec, eps in runs),   # the curve runs' keys
             "privileged": bool(privileged_runs), "privileged_runs": sorted(privileged_runs),
             "env": env, "link": link,
         })
