@@ -898,9 +898,11 @@ def own_seeds(statuses, rows):
     """The rows on their run's own evaluation seeds (its spec's): what it evaluated
     while training, and later evaluations of other tasks on those seeds -- not the
     extra seeds a later evaluation may add (``curves-eval --episodes``), so that a
-    curve pools one episode count per run and checkpoint. ``statuses``: ``{key: status}``."""
-    seeds = {k: {int(s) for s in st["spec"]["eval_seeds"]} for k, st in statuses.items()}
-    return [r for r in rows if int(r["eval_seed"]) in seeds.get(r["run_key"], ())]
+    curve pools one episode count per run and checkpoint. ``statuses``: ``{key: status}``;
+    rows of a run whose spec names no seeds (or of no run in ``statuses``) are kept."""
+    seeds = {k: {int(s) for s in st["spec"]["eval_seeds"]} for k, st in statuses.items()
+             if "eval_seeds" in st["spec"]}
+    return [r for r in rows if r["run_key"] not in seeds or int(r["eval_seed"]) in seeds[r["run_key"]]]
 
 
 def fixed_suite(rows):
