@@ -80,8 +80,10 @@ def _entry_name(spec, own_mixtures):
     return name if spec["mixture"] in own_mixtures else f"{name} ({spec['mixture']})"
 
 
-def _run_key(spec, eps):
-    return spec.get("run_key") or eps[0]["run_key"]
+def _live_runs(curves_dir):
+    from .. import curves      # the training side, imported only when curves are read
+
+    return curves.live_runs(curves_dir)
 
 
 def curve_entries(curves_dir, checkpoint: int, *, version=None, link=None) -> list[dict]:
@@ -90,14 +92,16 @@ def curve_entries(curves_dir, checkpoint: int, *, version=None, link=None) -> li
     then name (see the module doc). ``link`` is what an entry's name links to. A run
     is privileged when its file says it was handed privileged information
     (``privileged_used``) or, where the file does not say, when its manifest declares it."""
-    checkpoint = _checkpoint(checkpoint)
-    version = benchmark.normalize_version(version)
-    budget = curve_budget(checkpoint)
-    from .. import curves      # the training side, imported only when curves are read
+    return _entries(_live_runs(curves_dir), _checkpoint(checkpoint), benchmark.normalize_version(version),
+                    link, {})
 
+
+def _entries(live, checkpoint, version, link, declared):
+    """:func:`curve_entries` over ``live`` (``curves.live_runs``' runs, read once by the
+    caller); ``declared`` caches :func:`_declared` per baseline across calls."""
+    budget = curve_budget(checkpoint)
     by_entry: dict = {}
-    declared: dict = {}
-    for status, rows in curves.live_runs(curves_dir):
+    for status, rows in live:
         spec = status["spec"]
         if spec["benchmark_version"] != version or spec.get("hyperparameters"):
             continue
@@ -107,12 +111,12 @@ def curve_entries(curves_dir, checkpoint: int, *, version=None, link=None) -> li
         if spec["entry"] not in declared:
             declared[spec["entry"]] = _declared(spec["entry"])
         key = (spec["env"], _entry_name(spec, declared[spec["entry"]][0]))
-        by_entry.setdefault(key, []).append((status, spec, eps))
+        by_entry.setdefault(key, []).append((status, spec, spec.get("run_key") or eps[0]["run_key"], eps))
     out = []
     for (env, name), runs in sorted(by_entry.items(), key=lambda kv: (env_sort_key(kv[0][0]), kv[0][1])):
         privileged_runs = []
         with ResultsStore(":memory:") as store:
-            for status, spec, eps in runs:
+            for status, spec, run_key, eps in runs:
                 used = status.get("privileged_used")
                 if used is None:
                     used = declared[spec["entry"]][1]
@@ -121,13 +125,13 @@ def curve_entries(curves_dir, checkpoint: int, *, version=None, link=None) -> li
                      "representation": spec["representation"], "seed": int(spec["seed"]),
                      "budget": budget, "benchmark_version": version,
                      "code_version": status.get("code_version"),
-                     "identity": {"curve_run": _run_key(spec, eps), "checkpoint": checkpoint},
+                     "identity": {"curve_run": run_key, "checkpoint": checkpoint},
                      "privileged_used": bool(used)},
                     [{"task": e["task"], "eval_seed": int(e["eval_seed"]),
                       "return_residual": float(e["return_residual"]),
                       "return_expert": float(e["return_expert"])} for e in eps])
                 if used:
-                    privileged_runs.append(_run_key(spec, eps))
+                    privileged_runs.append(run_key)
             agg = aggregate(store, name)
         out.append({
             "schema_version": 2, "entry": name, "benchmark_version": version, "date": "—",
@@ -135,9 +139,9 @@ def curve_entries(curves_dir, checkpoint: int, *, version=None, link=None) -> li
                          "benchmark_version": version, "train_seeds": agg["train_seeds"],
                          "privileged": False},
             "aggregates": agg, "n_episodes": agg["n_episodes"],
-            "run_ids": sorted(_run_key(spec, eps) for _, spec, eps in runs),   # the curve runs' keys
+            "run_ids": sorted(run_key for _, _, run_key, _ in runs),   # the curve runs' keys
             "privileged": bool(privileged_runs), "privileged_runs": sorted(privileged_runs),
-            "env": env, "link": link,
+            "env": env, "baseline": runs[0][1]["entry"], "link": link,
         })
     return out
 
@@ -154,12 +158,13 @@ def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None) -> li
 
     groups = []
     baselines = builtin_baselines()
+    live, declared = _live_runs(curves_dir), {}
     for cp in sorted(set(cps), reverse=True):
-        entries = curve_entries(curves_dir, cp, version=version, link=link)
+        entries = _entries(live, cp, version, link, declared)
         for env in sorted({e["env"] for e in entries}, key=env_sort_key):
             mine = [e for e in entries if e["env"] == env]
             (g,) = board_groups(mine, default_version=version)
-            trained = {e["entry"].split(" (", 1)[0] for e in mine}
+            trained = {e["baseline"] for e in mine}
             g.scope = env
             g.missing = [b for b in baselines if b not in trained]
             groups.append(g)

@@ -298,10 +298,8 @@ def render_board(entries_dir, out_dir, *, default_version: str | None = None, cu
         cgroups = curve_groups(curves_dir, curve_checkpoints, version=default_version,
                                link=_rel(Path(curves_dir) / "summary.csv", out_dir))
         groups = cgroups + groups
-        envs = []
-        for g in cgroups:
-            envs += [g.scope] if g.scope not in envs else []
-        curve_plots = [_rel(Path(curves_dir) / f"curve_{env}.png", out_dir) for env in envs
+        curve_plots = [_rel(Path(curves_dir) / f"curve_{env}.png", out_dir)
+                       for env in dict.fromkeys(g.scope for g in cgroups)
                        if (Path(curves_dir) / f"curve_{env}.png").is_file()]
     link = _rel(entries_dir, out_dir)
     written = [atomic_write(out_dir / name, data)
