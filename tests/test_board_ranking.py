@@ -1,9 +1,11 @@
 """Ranking rules and the board layout, on hand-written entry dicts (no store)."""
 
+import numpy as np
 import pytest
 
 from residual_bench._resources import data_dir
 from residual_bench.protocol.board import plots
+from residual_bench.protocol import stats
 from residual_bench.protocol.board.ranking import (
     MIN_RANKED_SEEDS,
     PIPELINE_CHECK_LABEL,
@@ -132,6 +134,62 @@ def test_parse_board_round_trips_the_layout():
            for r in rows]
     assert got == want and len(got) == 5
     assert parse_board(to_markdown(layout([], "entries", []))) == []
+
+
+def with_cells(d, scores, tasks=("hopper/clean-v2", "hopper/delay-v2", "hopper/nonlinear-v2"),
+               mixtures=None):
+    """Give a hand-written entry the aggregate groups of a seeds x tasks score matrix
+    (its headline IQM set to the matrix's)."""
+    seeds = list(range(scores.shape[0]))
+    mixtures = mixtures or ["train-mixed"] * len(tasks)
+    d["aggregates"]["groups"] = [
+        {"env": t.split("/")[0], "task": t, "representation": "r", "mixture": m, "seeds": seeds,
+         "run_normalized": scores[:, j].tolist(), "run_diffs": scores[:, j].tolist()}
+        for j, (t, m) in enumerate(zip(tasks, mixtures))]
+    d["aggregates"]["headline"]["iqm"] = stats.iqm(scores)
+    return d
+
+
+def test_ranked_rows_carry_the_gap_to_the_next_rank():
+    rng = np.random.default_rng(0)
+    top, mid = rng.normal(1.0, 0.1, (5, 3)), rng.normal(0.2, 0.1, (6, 3))
+    low = mid[::-1] - 1e-3                                        # mid's runs, a hair lower
+    es = [with_cells(entry("top", 0, range(5)), top), with_cells(entry("mid", 0, range(6)), mid),
+          with_cells(entry("low", 0, range(6)), low)]
+    (g,) = board_groups(es, default_version="v1")
+    (t, m, lo) = g.sections["ranked"]
+    assert [t["name"], m["name"], lo["name"]] == ["top", "mid", "low"]
+    assert t["gap"] == stats.difference_ci(top, mid).to_dict() and t["gap"]["separated"]
+    assert m["gap"]["diff"] == pytest.approx(1e-3) and not m["gap"]["separated"]
+    assert lo["gap"] is None                                      # the last rank
+    md = to_markdown(layout([g], "entries", []))
+    (row,) = [ln for ln in md.splitlines() if "top.json" in ln]
+    assert f"{t['gap']['diff']:+.3f} [{t['gap']['low']:+.3f}, {t['gap']['high']:+.3f}] *" in row
+    parsed = {r["name"]: r["gap"] for r in parse_board(md)}
+    assert parsed["top"]["separated"] and not parsed["mid"]["separated"]
+    assert parsed["top"]["diff"] == pytest.approx(t["gap"]["diff"], abs=5e-4)
+    assert parsed["low"] is None
+    # tasks reordered in one entry: aligned by (env, task), the same gap
+    perm = with_cells(entry("mid", 0, range(6)), mid[:, [2, 0, 1]],
+                      tasks=("hopper/nonlinear-v2", "hopper/clean-v2", "hopper/delay-v2"))
+    (g2,) = board_groups([es[0], perm], default_version="v1")
+    assert g2.sections["ranked"][0]["gap"] == t["gap"]
+
+
+def test_no_gap_between_entries_over_other_cells():
+    rng = np.random.default_rng(1)
+    a = with_cells(entry("a", 0, range(5)), rng.normal(1, 0.1, (5, 3)))
+    other_tasks = with_cells(entry("b", 0, range(5)), rng.normal(0, 0.1, (5, 3)),
+                             tasks=("hopper/clean-v2", "hopper/delay-v2", "hopper/stress-v2"))
+    (g,) = board_groups([a, other_tasks], default_version="v1")
+    assert g.sections["ranked"][0]["gap"] is None
+    two_mixtures = with_cells(entry("c", 0, range(5)), rng.normal(0, 0.1, (5, 3)),
+                              tasks=("hopper/clean-v2", "hopper/clean-v2", "hopper/delay-v2"),
+                              mixtures=["train-mixed", "train-safe-mix", "train-mixed"])
+    (g,) = board_groups([a, two_mixtures], default_version="v1")
+    assert g.sections["ranked"][0]["gap"] is None
+    md = to_markdown(layout([g], "entries", []))
+    assert [r["gap"] for r in parse_board(md)] == [None, None]
 
 
 def test_committed_board_ranks_no_smoke_result(tmp_path):

@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from residual_bench.protocol import stats
+from residual_bench.protocol.aggregate import headline_matrices
 from residual_bench.protocol.board.curve_board import (
     curve_budget,
     curve_entries,
@@ -69,6 +71,11 @@ def test_groups_rank_per_env_privileged_apart_and_name_what_is_missing(curves_di
     assert [g.title for g in groups] == ["v2 · budget curve-100000 · hopper", "v2 · budget curve-100000 · walker2d"]
     hopper, walker = groups
     assert [(r["name"], r["rank"]) for r in hopper.sections["ranked"]] == [("action_rg", 1), ("raw", 2)]
+    # rank 1's gap to rank 2: the bootstrap difference of the two headlines' matrices
+    first, second = (hopper.entries[n]["aggregates"]["groups"] for n in ("action_rg", "raw"))
+    want = stats.difference_ci(headline_matrices(first)[1], headline_matrices(second)[1]).to_dict()
+    assert hopper.sections["ranked"][0]["gap"] == want and want["diff"] > 0
+    assert hopper.sections["ranked"][1]["gap"] is None
     assert [r["name"] for r in hopper.sections["privileged"]] == ["oracle"]
     assert {r["name"] for r in hopper.sections["few_seeds"]} == {
         "phase_rg", "history_safe_mix", "history (train-safe-mix)"}

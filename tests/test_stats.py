@@ -9,6 +9,7 @@ import scipy.stats
 
 from residual_bench.protocol import stats
 from residual_bench.protocol.stats import (
+    difference_ci,
     headline,
     harm_rate,
     iqm,
@@ -174,6 +175,63 @@ def test_bootstrap_rejects_bad_input():
         stratified_bootstrap_ci(np.ones(5))
     with pytest.raises(ValueError):
         stratified_bootstrap_ci(np.array([[1.0, np.nan]]))
+
+
+# --------------------------------------------------------------------------- difference of two entries
+
+def _literal_difference(a, b, n_boot, seed, alpha):
+    """Loop version: a's indices (n_boot, n_tasks, n_a) first, then b's; replicate r,
+    task j resamples column j of each matrix with its own draw."""
+    rng = np.random.default_rng(seed)
+    ia = rng.integers(0, a.shape[0], size=(n_boot, a.shape[1], a.shape[0]))
+    ib = rng.integers(0, b.shape[0], size=(n_boot, b.shape[1], b.shape[0]))
+    reps = []
+    for r in range(n_boot):
+        ra = np.column_stack([a[ia[r, j], j] for j in range(a.shape[1])])
+        rb = np.column_stack([b[ib[r, j], j] for j in range(b.shape[1])])
+        reps.append(iqm(ra) - iqm(rb))
+    lo, hi = np.percentile(reps, [100 * alpha / 2, 100 * (1 - alpha / 2)])
+    return iqm(a) - iqm(b), float(lo), float(hi)
+
+
+def test_difference_ci_matches_literal_resampling():
+    a, b = _matrix(6, 4, seed=2), _matrix(7, 4, seed=3)   # run counts may differ
+    d = difference_ci(a, b, n_boot=300, seed=5)
+    assert (d.diff, d.low, d.high) == _literal_difference(a, b, 300, 5, 0.05)
+    assert not d.provisional
+    assert difference_ci(a, b, n_boot=300, seed=5) == d          # seeded
+    assert difference_ci(a, b, n_boot=300, seed=6) != d
+
+
+def test_difference_ci_separates_only_clear_gaps():
+    rng = np.random.default_rng(0)
+    base = rng.normal(0.0, 0.1, size=(6, 5))
+    far = difference_ci(base + 1.0, base, n_boot=500)
+    assert far.diff == pytest.approx(1.0) and far.separated and far.low > 0
+    assert difference_ci(base, base + 1.0, n_boot=500).high < 0
+    # the same runs in another order: no gap, and the interval holds 0
+    same = difference_ci(base, base[::-1], n_boot=500)
+    assert same.diff == pytest.approx(0, abs=1e-12) and not same.separated and same.low < 0 < same.high
+    assert same.to_dict()["separated"] is False
+
+
+def test_difference_ci_widens_below_5_runs():
+    a, b = _matrix(3, 4, seed=4), _matrix(8, 4, seed=5)
+    d = difference_ci(a, b, n_boot=300, seed=1)
+    _, lo, hi = _literal_difference(a, b, 300, 1, 0.05)
+    f = math.sqrt(3 / 2)                                  # the smaller entry's n
+    assert d.provisional
+    assert d.low == pytest.approx(d.diff - f * (d.diff - lo))
+    assert d.high == pytest.approx(d.diff + f * (hi - d.diff))
+
+
+def test_difference_ci_rejects_bad_input():
+    with pytest.raises(ValueError, match="same tasks"):
+        difference_ci(_matrix(5, 4), _matrix(5, 3))
+    with pytest.raises(ValueError, match="alpha"):
+        difference_ci(_matrix(5, 4), _matrix(5, 4), alpha=1.5)
+    with pytest.raises(ValueError):
+        difference_ci(_matrix(5, 4), np.array([[np.nan] * 4]))
 
 
 # --------------------------------------------------------------------------- small-n and headline

@@ -65,6 +65,7 @@ __all__ = [
     "env_sort_key",
     "task_sort_key",
     "aggregate",
+    "headline_matrices",
     "jsonable",
 ]
 
@@ -161,6 +162,27 @@ def _mean(values) -> float:
     return float(np.mean(values)) if len(values) else float("nan")
 
 
+def headline_matrices(groups):
+    """The headline's cells of an aggregate's ``groups`` (in their order):
+    ``(keys, scores, diffs, dropped)`` with ``keys`` the columns'
+    ``(env, task, representation, mixture)``, ``scores`` / ``diffs`` the
+    runs x columns matrices of normalized and raw run diffs over the training
+    seeds present in every column (ascending), ``dropped`` the other seeds.
+    ``scores`` and ``diffs`` are None when no seed is in every column."""
+    keys = [(g["env"], g["task"], g["representation"], g["mixture"]) for g in groups]
+    cols = [(dict(zip(g["seeds"], g["run_normalized"])), dict(zip(g["seeds"], g["run_diffs"])))
+            for g in groups]
+    if not cols:
+        return keys, None, None, []
+    common = sorted(set.intersection(*(set(c[0]) for c in cols)))
+    dropped = [s for s in sorted(set().union(*(c[0] for c in cols))) if s not in common]
+    if not common:
+        return keys, None, None, dropped
+    scores = np.array([[c[0][s] for c in cols] for s in common], dtype=float)
+    diffs = np.array([[c[1][s] for c in cols] for s in common], dtype=float)
+    return keys, scores, diffs, dropped
+
+
 def aggregate(store, entry: str, *, run_ids=None, budget: str | None = None,
               n_boot: int = 2000, seed: int = 0) -> dict:
     """Statistics of ``entry`` recomputed from ``store`` (see the module doc).
@@ -247,7 +269,6 @@ def aggregate(store, entry: str, *, run_ids=None, budget: str | None = None,
     out_groups = []
     cells_by_env = defaultdict(lambda: ([], []))
     cells_by_regime = defaultdict(lambda: ([], []))
-    columns = []  # (group key, {seed: normalized}, {seed: diff})
     for key in sorted(groups, key=group_key):
         env, task, rep, mix = key
         rows = sorted(groups[key])
@@ -275,18 +296,12 @@ def aggregate(store, entry: str, *, run_ids=None, budget: str | None = None,
             cells_by_env[env][1].append(z)
             cells_by_regime[regime][0].append(d)
             cells_by_regime[regime][1].append(z)
-        columns.append((dict(zip(seeds, normed)), dict(zip(seeds, diffs))))
 
     # Headline: rows = training seeds present in every column.
-    head, dropped = None, []
-    if columns:
-        all_seeds = sorted(set().union(*(c[0] for c in columns)))
-        common = sorted(set.intersection(*(set(c[0]) for c in columns)))
-        dropped = [s for s in all_seeds if s not in common]
-        if common:
-            scores = np.array([[c[0][s] for c in columns] for s in common])
-            raw = np.array([[c[1][s] for c in columns] for s in common])
-            head = stats.headline(scores, raw, n_boot=n_boot, seed=seed).to_dict()
+    head = None
+    _, scores, raw, dropped = headline_matrices(out_groups)
+    if scores is not None:
+        head = stats.headline(scores, raw, n_boot=n_boot, seed=seed).to_dict()
 
     def summary(cells):
         d, z = cells

@@ -24,6 +24,9 @@ This module holds pure, seeded functions over such matrices (numpy + scipy only)
 * :func:`small_n_widen` -- the small-sample correction used by the headline.
 * :func:`headline` -- the headline number of an entry: IQM of normalized diffs,
   its (corrected) interval, the harm rate, and whether it is provisional.
+* :func:`difference_ci` -- the gap between two entries' statistics on the same
+  tasks, with a stratified-bootstrap interval (each entry's runs resampled
+  independently within each task): whether one rank is separated from the next.
 
 Conventions: inputs must be finite (a NaN or inf raises ``ValueError`` instead of
 silently propagating); results that are undefined for the sample size (an sd of
@@ -53,6 +56,8 @@ __all__ = [
     "Headline",
     "headline",
     "harm_rate",
+    "Difference",
+    "difference_ci",
 ]
 
 #: Absolute floor on the denominator of :func:`normalized_diff` (return units).
@@ -307,3 +312,63 @@ def headline(scores, diffs, *, statistic: Callable = iqm, n_boot: int = 2000,
     low, high, provisional = small_n_widen(point, low, high, n_runs, small_n_threshold)
     return Headline(iqm=point, ci_low=low, ci_high=high, harm_rate=harm_rate(d),
                     n_runs=int(n_runs), n_tasks=int(n_tasks), provisional=provisional)
+
+
+@dataclasses.dataclass(frozen=True)
+class Difference:
+    """``statistic(a) - statistic(b)`` of two entries on the same tasks, with its
+    95 % interval; ``separated`` when the interval excludes 0; ``provisional``
+    when the smaller entry has fewer than 5 runs (interval widened)."""
+
+    diff: float
+    low: float
+    high: float
+    provisional: bool
+
+    @property
+    def separated(self) -> bool:
+        return bool(self.low > 0 or self.high < 0)
+
+    def to_dict(self) -> dict:
+        return dict(dataclasses.asdict(self), separated=self.separated)
+
+
+def difference_ci(a, b, *, statistic: Callable = iqm, n_boot: int = 2000, seed: int = 0,
+                  alpha: float = 0.05, small_n_threshold: int = SMALL_N_THRESHOLD) -> Difference:
+    """Stratified-bootstrap interval of ``statistic(a) - statistic(b)``.
+
+    ``a`` and ``b`` are runs x tasks matrices over the **same tasks in the same
+    column order** (their run counts may differ).  They are independent
+    training runs, so each replicate resamples ``a``'s runs and ``b``'s runs
+    independently, with replacement, within each task (as
+    :func:`stratified_bootstrap_ci` does for one matrix), and takes the
+    difference of the two statistics; the interval is the percentile interval
+    of those differences.  Randomness: ``numpy.random.default_rng(seed)``
+    draws ``a``'s indices ``(n_boot, n_tasks, n_runs_a)`` and then ``b``'s.
+    With fewer than ``small_n_threshold`` runs in the smaller matrix the
+    interval is widened like the headline's (:func:`small_n_widen`); with one
+    run in either it is undefined (``nan``).
+    """
+    a = np.ascontiguousarray(_scores_matrix(a, "a"))
+    b = np.ascontiguousarray(_scores_matrix(b, "b"))
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"a and b must have the same tasks (columns): got {a.shape[1]} "
+                         f"and {b.shape[1]}")
+    if not 0 < alpha < 1:
+        raise ValueError(f"alpha must be in (0, 1), got {alpha}")
+    if int(n_boot) < 1:
+        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
+    n_boot, n_tasks = int(n_boot), a.shape[1]
+    point = float(statistic(a)) - float(statistic(b))
+    rng = np.random.default_rng(seed)
+    cols = np.arange(n_tasks)
+    idx = [np.ascontiguousarray(rng.integers(0, m.shape[0], size=(n_boot, n_tasks, m.shape[0]))
+                                .transpose(0, 2, 1)) for m in (a, b)]
+    reps = np.empty(n_boot, dtype=float)
+    for r in range(n_boot):
+        reps[r] = (statistic(np.ascontiguousarray(a[idx[0][r], cols]))
+                   - statistic(np.ascontiguousarray(b[idx[1][r], cols])))
+    low, high = np.percentile(reps, [100 * alpha / 2, 100 * (1 - alpha / 2)])
+    low, high, provisional = small_n_widen(point, float(low), float(high),
+                                           min(a.shape[0], b.shape[0]), small_n_threshold)
+    return Difference(diff=point, low=low, high=high, provisional=provisional)

@@ -18,6 +18,14 @@ a group every entry falls in exactly one section, tested in this order:
 4. ``ranked`` -- ranked by headline IQM, highest first (an entry without a
    headline last; ties by name), ranks 1, 2, ... within the group.
 
+Each ranked row but the last carries ``gap``: its headline IQM minus the next
+row's, with a stratified-bootstrap 95 % interval (:func:`stats.difference_ci`
+over the two headlines' runs x tasks matrices, each resampled independently
+within each task; widened below 5 runs).  An interval that contains 0 means
+the two ranks are not separated at these seeds.  ``gap`` is None when the two
+headlines are not over the same (env, task) cells, one cell each (e.g. an
+entry that spans two mixtures), or a row has no headline.
+
 Other sections are ordered the same way, without ranks.  A group whose budget
 is in :data:`PIPELINE_CHECK_BUDGETS` (``smoke``) is a pipeline check, not a
 result: renderers label it with :data:`PIPELINE_CHECK_LABEL`.
@@ -28,7 +36,8 @@ from __future__ import annotations
 import dataclasses
 import re
 
-from ..aggregate import env_sort_key
+from .. import stats
+from ..aggregate import env_sort_key, headline_matrices
 from ..submission import BUDGETS
 from .entry import entry_privileged, privilege_measured
 
@@ -48,6 +57,7 @@ __all__ = [
     "board_groups",
     "is_pipeline_check",
     "budget_label",
+    "rank_gap",
 ]
 
 #: An entry needs this many training seeds (in every cell) to be ranked.
@@ -116,6 +126,7 @@ def entry_row(data: dict) -> dict:
         "date": data["date"],
         "link": data.get("link"),
         "rank": None,
+        "gap": None,
     }
 
 
@@ -152,6 +163,29 @@ class BoardGroup:
     def title(self) -> str:
         head = f"{self.benchmark_version} · budget {self.budget}"
         return head if self.scope is None else f"{head} · {self.scope}"
+
+
+def _cells_by_task(data: dict):
+    """``{(env, task): column}`` and the scores matrix of an entry's headline, or
+    None when it has none or two columns share a task (see the module doc)."""
+    keys, scores, _, _ = headline_matrices(data["aggregates"].get("groups") or [])
+    by_task = {(k[0], k[1]): i for i, k in enumerate(keys)}
+    if scores is None or len(by_task) != len(keys):
+        return None
+    return by_task, scores
+
+
+def rank_gap(a: dict, b: dict) -> dict | None:
+    """Headline IQM of entry ``a`` minus entry ``b``'s with its 95 % interval
+    (:meth:`stats.Difference.to_dict`), or None when their headlines are not
+    over the same (env, task) cells (see the module doc)."""
+    ca, cb = _cells_by_task(a), _cells_by_task(b)
+    if ca is None or cb is None or set(ca[0]) != set(cb[0]):
+        return None
+    order = list(ca[0])
+    sa = ca[1][:, [ca[0][k] for k in order]]
+    sb = cb[1][:, [cb[0][k] for k in order]]
+    return stats.difference_ci(sa, sb).to_dict()
 
 
 def _headline_key(r):
@@ -191,8 +225,11 @@ def board_groups(entries: list[dict], default_version: str | None = None) -> lis
     for g in by_key.values():
         for s in SECTIONS:
             g.sections[s].sort(key=_headline_key)
-        for i, r in enumerate(g.sections["ranked"], 1):
+        ranked = g.sections["ranked"]
+        for i, r in enumerate(ranked, 1):
             r["rank"] = i
+        for r, nxt in zip(ranked, ranked[1:]):
+            r["gap"] = rank_gap(g.entries[r["name"]], g.entries[nxt["name"]])
 
     def group_key(g):
         v, b = g.benchmark_version, g.budget

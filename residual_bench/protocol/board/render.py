@@ -21,8 +21,9 @@ Layout of ``README.md``::
 :mod:`residual_bench.protocol.board.ranking` for which entry goes where).
 Columns: rank, entry (linked to its JSON file, ``provisional`` badge with
 fewer than 5 seeds), budget (``smoke (pipeline check, not a result)``), kind,
-runs, seeds, headline IQM of the normalized diff with its 95 % interval, harm
-rate, mean diff per env and per regime (return points), date.
+runs, seeds, headline IQM of the normalized diff with its 95 % interval, in
+ranked tables the gap to the next rank with its interval (``ranking.rank_gap``;
+``*`` when it excludes 0), harm rate, mean diff per env and per regime (return points), date.
 
 The output depends only on the entries (no render timestamp), so re-rendering
 unchanged entries changes no text file.  Every file is written atomically.
@@ -55,6 +56,7 @@ TITLE = "residual-bench leaderboard"
 _DASH = "—"
 _BADGE = "provisional"
 _HEADLINE = "IQM normalized diff [95% CI]"
+_GAP = "vs next [95% CI]"
 _TEXT_COLUMNS = ("Entry", "Budget", "Kind", "Date")
 _PIPELINE_NOTE = (
     "The smoke budget trains for minutes so that the whole pipeline (training, paired "
@@ -81,9 +83,19 @@ def _fmt_headline(r) -> str:
     return f"{r['iqm']:.3f} [{r['ci_low']:.3f}, {r['ci_high']:.3f}]"
 
 
+def _fmt_gap(g) -> str:
+    """A ranked row's gap to the next (``ranking.rank_gap``); ``*`` marks an
+    interval that excludes 0."""
+    if g is None:
+        return _DASH
+    if g["low"] is None or g["high"] is None or g["low"] != g["low"]:
+        return f"{g['diff']:+.3f} [n/a]"
+    return f"{g['diff']:+.3f} [{g['low']:+.3f}, {g['high']:+.3f}]" + (" *" if g["separated"] else "")
+
+
 def _columns(envs, ranked: bool) -> list[str]:
     cols = (["Rank"] if ranked else []) + ["Entry", "Budget", "Kind", "Runs", "Seeds",
-                                            _HEADLINE, "Harm rate"]
+                                            _HEADLINE] + ([_GAP] if ranked else []) + ["Harm rate"]
     return cols + list(envs) + list(REGIMES) + ["Date"]
 
 
@@ -95,7 +107,7 @@ def _cells(r, envs, ranked: bool, entries_link: str) -> list[list]:
     c = {"Rank": str(r["rank"]), "Entry": entry, "Budget": budget_label(r["budget"]),
          "Kind": r["kind"], "Runs": str(r["n_runs"]),
          "Seeds": _DASH if r["n_seeds"] is None else str(r["n_seeds"]),
-         _HEADLINE: _fmt_headline(r),
+         _HEADLINE: _fmt_headline(r), _GAP: _fmt_gap(r.get("gap")),
          "Harm rate": _DASH if r["harm_rate"] is None else f"{100 * r['harm_rate']:.1f}%",
          "Date": r["date"]}
     for env in envs:
@@ -141,7 +153,11 @@ def _intro() -> list:
         ("b", "Runs"), ": training runs (env x mixture x seed); ", ("b", "Seeds"),
         ": training seeds per task in the headline. Env columns and regime columns "
         f"({', '.join(REGIMES)}) are mean diffs in return points. ", ("badge", _BADGE),
-        ": fewer than 5 seeds (interval widened)."], None),
+        ": fewer than 5 seeds (interval widened). ", ("b", "vs next"), ": in a ranked table, "
+        "the IQM minus the next rank's, with a stratified-bootstrap 95% interval (both "
+        "entries' runs resampled independently within each task); ", ("code", "*"),
+        " marks an interval that excludes 0. Without it the two ranks are not separated at "
+        "these seeds: read them as tied."], None),
         ("p", [
             "Entries are ranked only against entries of the same benchmark version and "
             f"budget: one section per (version, budget). Entries with fewer than "
@@ -320,7 +336,9 @@ _LINK_RE = re.compile(r"^\[(?P<name>[^\]]+)\]\([^)]*\)")
 _HEAD_RE = re.compile(r"^(?P<iqm>-?\d+(?:\.\d+)?)\s*\[(?:(?P<lo>-?\d+(?:\.\d+)?),\s*"
                       r"(?P<hi>-?\d+(?:\.\d+)?)|n/a)\]$")
 _SECTION_OF_TITLE = {t: s for s, t in SECTION_TITLES.items()}
-_FIXED = {"Rank", "Entry", "Budget", "Kind", "Runs", "Seeds", _HEADLINE, "Harm rate", "Date"}
+_GAP_RE = re.compile(r"^(?P<d>[-+]\d+(?:\.\d+)?)\s*\[(?:(?P<lo>[-+]\d+(?:\.\d+)?),\s*"
+                     r"(?P<hi>[-+]\d+(?:\.\d+)?)|n/a)\](?P<sep> \*)?$")
+_FIXED = {"Rank", "Entry", "Budget", "Kind", "Runs", "Seeds", _HEADLINE, _GAP, "Harm rate", "Date"}
 
 
 def _num(cell: str):
@@ -355,6 +373,14 @@ def _parse_row(cols, cells, version: str, budget: str, section: str) -> dict:
         row["iqm"] = float(hm["iqm"])
         row["ci_low"] = None if hm["lo"] is None else float(hm["lo"])
         row["ci_high"] = None if hm["hi"] is None else float(hm["hi"])
+    row["gap"] = None
+    if c.get(_GAP, _DASH) != _DASH:
+        gm = _GAP_RE.match(c[_GAP])
+        if gm is None:
+            raise ValueError(f"cannot parse vs-next cell {c[_GAP]!r}")
+        row["gap"] = {"diff": float(gm["d"]), "low": None if gm["lo"] is None else float(gm["lo"]),
+                      "high": None if gm["hi"] is None else float(gm["hi"]),
+                      "separated": gm["sep"] is not None}
     hr = c["Harm rate"]
     row["harm_rate"] = None if hr == _DASH else float(hr.rstrip("%")) / 100
     row["per_regime"] = {k: _num(c[k]) for k in cols if k in REGIMES}
