@@ -137,6 +137,11 @@ def _curve_note(g: BoardGroup) -> list:
         "only. A seed without every task at this checkpoint counts in the env and regime means, "
         "not in the headline. Verify them with ", ("code", "residual-bench curves --verify N"),
         "."], None)]
+    per_cell = sorted({round(e["n_episodes"] / n) for e in g.entries.values()
+                       if (n := sum(len(c["seeds"]) for c in e["aggregates"]["groups"]))})
+    if per_cell:
+        span = str(per_cell[0]) if len(per_cell) == 1 else f"{per_cell[0]}–{per_cell[-1]}"
+        blocks.append(("p", [f"Paired episodes per (run, task): {span}."], None))
     if g.missing:
         blocks.append(("p", [f"Not trained to {steps} steps on {g.scope} yet: "
                              + ", ".join(g.missing) + "."], None))
