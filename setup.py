@@ -63,5 +63,5 @@ setup(
     extras_require={
         "test": ["pytest>=7", "gymnasium[mujoco]>=1.0,<2"],
     },
-    entry_points={"console_scripts": ["residual-bench=residual_bench.cli:main"]},
+    entry_points={"console_scripts": ["residual-bench=residual_bench.cli:run"]},
 )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 
@@ -382,10 +383,14 @@ def build_parser():
                     help="re-run N paired episodes per checkpoint of every run from its shipped policy")
     cv.set_defaults(func=_cmd_curves)
     vf = sub.add_parser("verify", help="re-run board entries' paired episodes from their shipped policies")
-    vf.add_argument("entries", nargs="*", help="entry names (default: every entry)")
+    vf.add_argument("entries", nargs="*",
+                    help="entry names (default: every entry), or a learning-curve row of the board as "
+                         "ENV/NAME[@STEPS], e.g. hopper/action_rg (its runs at the standard budget's "
+                         "100000 steps) or hopper/action_rg@50000")
     vf.add_argument("--out", default=None, help="board folder (default ./leaderboard)")
     vf.add_argument("--all", action="store_true", help="re-run every episode (default: a random sample)")
-    vf.add_argument("--sample", type=int, default=3, help="episodes re-run per run (default 3)")
+    vf.add_argument("--sample", type=int, default=3, help="episodes re-run per run (default 3; a curve row: per run, "
+                                                                 "checkpoint and later evaluation)")
     vf.add_argument("--seed", type=int, default=0, help="seed of the sample")
     vf.add_argument("--tolerance", type=float, default=0.0,
                     help="allowed |re-run - stored| return (default 0: exact, same platform)")
@@ -428,5 +433,19 @@ def main(argv=None):
     return args.func(args)
 
 
+def run(argv=None):
+    """The ``residual-bench`` command: :func:`main`, with a bad input (a
+    ``ValueError`` naming the value and what is allowed, a missing file) printed
+    as one line and exit status 2 instead of a traceback.
+    ``RESIDUAL_BENCH_TRACEBACK=1`` shows the traceback."""
+    try:
+        return main(argv)
+    except (ValueError, FileNotFoundError) as exc:
+        if os.environ.get("RESIDUAL_BENCH_TRACEBACK"):
+            raise
+        print(f"residual-bench: error: {exc}", file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run())

@@ -110,3 +110,41 @@ def test_the_board_shows_the_curve_groups_first_and_parses_back(tmp_path, curves
     (board / "README.md").unlink()
     assert main(["board", "--out", str(board)]) == 0
     assert (board / "README.md").read_text() == md
+
+
+def test_verify_takes_a_curve_row_by_env_and_name(tmp_path, curves_dir, monkeypatch, capsys):
+    from residual_bench.cli import run
+    from residual_bench.protocol import curves
+    from residual_bench.protocol.verify import VerificationError, verify_board
+
+    board = str(curves_dir.parent.parent)
+    seen = {}
+
+    def fake_verify(out, **kw):
+        seen.update(kw, out=out)
+        return {"runs": 3, "episodes": 6, "episodes_total": 12, "max_abs_deviation": 0.0,
+                "other_platform": {"episodes": 0}}
+
+    monkeypatch.setattr(curves, "verify_curves", fake_verify)
+    (rep,) = verify_board(board, ["hopper/raw"], sample=2, all_episodes=True, seed=4)
+    assert rep["entry"] == "hopper/raw @ curve-100000" and rep["episodes_total"] == 12
+    # the row's runs only, at the board's checkpoint unless one is named
+    assert seen["runs"] == ["raw0", "raw1", "raw2"] and seen["checkpoints"] == [100000]
+    assert (seen["sample"], seen["all_episodes"], seen["seed"]) == (2, True, 4)
+    verify_board(board, ["hopper/action_rg@50000"])
+    assert seen["runs"] == ["arg0", "arg1", "arg2"] and seen["checkpoints"] == [50000]
+    with pytest.raises(ValueError, match=r"unknown learning-curve row 'hopper/rg'.*'hopper/raw'"):
+        verify_board(board, ["hopper/rg"])                   # a probe is not a board row
+    with pytest.raises(ValueError, match="expected ENV/NAME or ENV/NAME@STEPS"):
+        verify_board(board, ["hopper/raw@100k"])
+    with pytest.raises(ValueError, match="--submission applies to a third party"):
+        verify_board(board, ["hopper/raw"], submission_dir=str(tmp_path))
+    monkeypatch.undo()
+    # the fixture's runs have no shipped policies: the real check fails, naming the run
+    with pytest.raises(VerificationError, match="curve run raw0"):
+        verify_board(board, ["hopper/raw"])
+    # the command prints a bad name as one line, exit status 2
+    assert run(["verify", "hopper/nope", "--out", board]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("residual-bench: error: unknown learning-curve row 'hopper/nope'")
+    assert "Traceback" not in err

@@ -141,7 +141,13 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
     # verifiable from the shipped checkpoint policies: the sampled episodes re-run to the stored returns
     rep = curves.verify_curves(out, sample=2, log=logs.append)
     assert rep["runs"] == 1 and rep["checkpoints"] == 2 and rep["episodes"] == 4
-    assert rep["max_abs_deviation"] <= curves.CSV_ROUNDING
+    assert rep["max_abs_deviation"] <= curves.CSV_ROUNDING and rep["episodes_total"] == 10
+    # one board row's runs at one checkpoint, every episode (``verify ENV/NAME --all``)
+    rep = curves.verify_curves(out, runs=[key], checkpoints=[600], all_episodes=True, log=logs.append)
+    assert rep["checkpoints"] == 1 and rep["episodes"] == rep["episodes_total"] == 5
+    assert curves.verify_curves(out, checkpoints=[900], log=logs.append)["episodes"] == 0
+    with pytest.raises(ValueError, match="no curve run.*'0000000000000000'"):
+        curves.verify_curves(out, runs=["0" * 16], log=logs.append)
     import shutil
 
     from residual_bench.protocol.verify import VerificationError

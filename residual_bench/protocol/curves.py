@@ -642,9 +642,13 @@ def run_row(key, spec):
     return row, rspec, core.entry_point(rspec)
 
 
-def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
+def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None, checkpoints=None,
+                  all_episodes=False):
     """Re-run a seeded sample of each curve run's paired episodes, at every
     checkpoint it finished, with the policy shipped for that checkpoint.
+    ``runs`` (run keys) and ``checkpoints`` (steps) restrict it, e.g. to one
+    board row (``verify.verify_board`` with ``ENV/NAME``); ``all_episodes``
+    re-runs every episode instead of ``sample`` per checkpoint and evaluation.
 
     Checks per run: its key is the hash of its spec's identity and checkpoints
     (an edited identity fails), the installed task tables and expert are the
@@ -657,8 +661,9 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
     to match (chaotic episodes): they are counted, not failed. Returns ``{"runs",
     "checkpoints", "episodes", "max_abs_deviation", "other_platform": {"checkpoints",
     "episodes", "within_tolerance", "max_abs_deviation", "differences"}, "later": {"evaluations",
-    "episodes", "this_platform"}}`` (``later``: the re-run episodes of later evaluations,
-    :mod:`protocol.curve_evals`, included in ``episodes``)."""
+    "episodes", "this_platform"}, "episodes_total"}`` (``later``: the re-run episodes of later
+    evaluations, :mod:`protocol.curve_evals`, included in ``episodes``; ``episodes_total``: the
+    stored episodes the re-runs were drawn from)."""
     from residual_bench.protocol import verify as V
 
     if isinstance(sample, bool) or not isinstance(sample, int) or sample < 1:
@@ -666,14 +671,27 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
     runs_dir = os.path.join(out, "runs")
     if not os.path.isdir(runs_dir):
         raise ValueError(f"no curve runs under {out!r} (expected {runs_dir}/)")
+    statuses = _live_statuses(out)
+    if runs is not None:
+        runs = set(runs)
+        if runs - set(statuses):
+            raise ValueError(f"no curve run(s) {sorted(runs - set(statuses))} under {out!r}")
+    checkpoints = None if checkpoints is None else {int(c) for c in checkpoints}
     rng = np.random.default_rng(seed)
-    n_runs = n_cps = n_eps = 0
+    n_runs = n_cps = n_eps = n_total = 0
     worst = 0.0
     other = {"checkpoints": 0, **V.elsewhere_tally()}
     later = {"evaluations": 0, "episodes": 0, "this_platform": 0}
-    for key, status in sorted(_live_statuses(out).items()):
+    for key, status in sorted(statuses.items()):
+        if runs is not None and key not in runs:
+            continue
         spec = status["spec"]
-        if run_key(spec) != key:
+        try:
+            hashed = run_key(spec)
+        except (KeyError, TypeError) as exc:
+            raise V.VerificationError(f"curve run {key}: its spec lacks or mangles a field of its key "
+                                      f"({exc!r}; edited spec?)") from None
+        if hashed != key:
             raise V.VerificationError(f"curve run {key}: its spec does not hash to its key (edited identity?)")
         row, rspec, factory = run_row(key, spec)
         rows = _read_csv(os.path.join(runs_dir, f"{key}.csv"))
@@ -682,9 +700,11 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
 
         def rerun(eps, cp, elsewhere, what):
             """Re-run a seeded sample of ``eps`` with checkpoint ``cp``'s policy; returns how many."""
-            nonlocal worst
+            nonlocal worst, n_total
             actor = None
-            pick = sorted(rng.choice(len(eps), min(sample, len(eps)), replace=False))
+            n_total += len(eps)
+            pick = (range(len(eps)) if all_episodes
+                    else sorted(rng.choice(len(eps), min(sample, len(eps)), replace=False)))
             for i in pick:
                 ep = eps[int(i)]
                 if actor is None:
@@ -698,7 +718,8 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
                     V.count_elsewhere(other, dev, tolerance + CSV_ROUNDING, elsewhere)
             return len(pick)
 
-        for cp in status["checkpoints_done"]:
+        done_cps = [cp for cp in status["checkpoints_done"] if checkpoints is None or int(cp) in checkpoints]
+        for cp in done_cps:
             path = os.path.join(out, "policies", key, f"{cp}.msgpack")
             try:
                 checkpoint.verify(path, status["policy_sha256"][str(cp)])
@@ -713,6 +734,8 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
         ext, ext_rows = extras(out, key)
         for ev in (ext or {}).get("evaluations", []):
             cp = int(ev["checkpoint"])
+            if checkpoints is not None and cp not in checkpoints:
+                continue
             if cp not in policies or ev.get("policy_sha256") != status["policy_sha256"].get(str(cp)):
                 raise V.VerificationError(f"curve run {key} @ {cp}: its later evaluation on {ev['tasks']} names "
                                           f"policy {ev.get('policy_sha256')}, the run's is "
@@ -731,13 +754,13 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print):
             later["evaluations"] += 1
         other["checkpoints"] += n_other
         n_runs += 1
-        done = len(status["checkpoints_done"])
+        done = len(done_cps)
         log(f"[verify] curve run {spec['env']}/{spec['representation']}/seed{spec['seed']}: "
             + (f"{done} checkpoint(s) reproduced" if not n_other else
                f"{done - n_other} checkpoint(s) reproduced, {n_other} made on another platform "
                "(policies and identity verified; returns re-run, not compared)"))
     return {"runs": n_runs, "checkpoints": n_cps, "episodes": n_eps, "max_abs_deviation": worst,
-            "other_platform": other, "later": later}
+            "other_platform": other, "later": later, "episodes_total": n_total}
 
 
 def _summaries(rows, statuses):

@@ -25,12 +25,19 @@ last-bit difference can decide whether a chaotic episode falls, so the
 sampled episodes are re-run and reported but not failed (the hashes, the
 checksum and the identities above are checked on every platform). Any failure
 raises :class:`VerificationError` naming the entry, run, task and seed.
+
+``verify_board`` also takes the board's learning-curve rows by ``ENV/NAME``
+(``hopper/action_rg``; ``ENV/NAME@STEPS`` for another checkpoint than the
+standard budget's): the curve runs of that row, at that checkpoint, through
+``curves.verify_curves`` (policy sha256, run identity, re-run returns; its
+later evaluations on the ramp and switch suites included).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import re
 
 import numpy as np
 
@@ -38,7 +45,7 @@ from residual_bench._resources import data_dir
 from residual_bench.protocol import core, export, platform
 from residual_bench.protocol.board.entry import read_entry, verify_entry
 
-__all__ = ["VerificationError", "verify_entry_file", "verify_board", "residual_actor", "check_installed",
+__all__ = ["VerificationError", "verify_entry_file", "verify_board", "verify_curve_row", "residual_actor", "check_installed",
            "submission_folder", "spec_of", "rerun_paired", "elsewhere_tally", "count_elsewhere"]
 
 
@@ -231,9 +238,45 @@ def _run_platform(row):
         return None
 
 
+_CURVE_ROW = re.compile(r"(?P<env>[a-z0-9_]+)/(?P<name>[^@/]+)(?:@(?P<steps>\d+))?")
+
+
+def verify_curve_row(board_dir, name, *, sample=3, all_episodes=False, seed=0, tolerance=0.0,
+                     submission_dir=None):
+    """Verify one learning-curve row of the board, ``ENV/NAME[@STEPS]`` (see the
+    module doc); returns a report shaped like :func:`verify_entry_file`'s."""
+    from residual_bench import benchmark
+    from residual_bench.protocol import curves
+    from residual_bench.protocol.board.curve_board import curve_budget, curve_entries, default_checkpoints
+
+    m = _CURVE_ROW.fullmatch(name)
+    if m is None:
+        raise ValueError(f"not a learning-curve row {name!r}: expected ENV/NAME or ENV/NAME@STEPS, "
+                         "e.g. 'hopper/action_rg' or 'hopper/action_rg@50000'")
+    if submission_dir is not None:
+        raise ValueError(f"{name!r} is a learning-curve row of the board, trained from a built-in "
+                         "baseline: --submission applies to a third party's entry")
+    version = benchmark.default_version()
+    cdir = os.path.join(board_dir, "curves", version)
+    cp = int(m["steps"]) if m["steps"] else default_checkpoints(version)[0]
+    rows = curve_entries(cdir, cp, version=version) if os.path.isdir(os.path.join(cdir, "runs")) else []
+    match = [e for e in rows if e["env"] == m["env"] and e["entry"] == m["name"]]
+    if not match:
+        known = [f"{e['env']}/{e['entry']}" for e in rows]
+        raise ValueError(f"unknown learning-curve row {name!r}: the rows of {cdir} at {cp} steps are "
+                         f"{known}")
+    (row,) = match
+    rep = curves.verify_curves(cdir, sample=sample, seed=seed, tolerance=tolerance, log=lambda *a: None,
+                               runs=row["run_ids"], checkpoints=[cp], all_episodes=all_episodes)
+    return {"entry": f"{m['env']}/{m['name']} @ {curve_budget(cp)}", "runs": rep["runs"],
+            "episodes_checked": rep["episodes"], "episodes_total": rep["episodes_total"],
+            "max_abs_deviation": rep["max_abs_deviation"], "other_platform": rep["other_platform"]}
+
+
 def verify_board(board_dir="leaderboard", entries=None, **kw):
     """Verify the named entries (default: every entry under ``board_dir/entries``);
-    returns the reports."""
+    a name ``ENV/NAME[@STEPS]`` is a learning-curve row (:func:`verify_curve_row`).
+    Returns the reports."""
     entries_dir = os.path.join(board_dir, "entries")
     if entries is None:
         if not os.path.isdir(entries_dir):
@@ -241,6 +284,9 @@ def verify_board(board_dir="leaderboard", entries=None, **kw):
         entries = sorted(n[:-5] for n in os.listdir(entries_dir) if n.endswith(".json"))
     reports = []
     for e in entries:
+        if "/" in e and not os.path.exists(e):
+            reports.append(verify_curve_row(board_dir, e, **kw))
+            continue
         path = e if e.endswith(".json") and os.path.exists(e) else os.path.join(entries_dir, f"{e}.json")
         if not os.path.exists(path):
             known = sorted(n[:-5] for n in os.listdir(entries_dir)) if os.path.isdir(entries_dir) else []

@@ -135,8 +135,9 @@ def _curve_note(g: BoardGroup) -> list:
         "paired episodes evaluated there (the fixed suite while it trained, the ramp and switch "
         "suites afterwards, ", ("code", "residual-bench curves-eval"), "). Ranked within this env "
         "only. A seed without every task at this checkpoint counts in the env and regime means, "
-        "not in the headline. Verify them with ", ("code", "residual-bench curves --verify N"),
-        "."], None)]
+        "not in the headline. Verify a row with ", ("code", f"residual-bench verify {g.scope}/NAME"),
+        " (its runs at this checkpoint; ", ("code", "--all"), " for every episode), all of them with ",
+        ("code", "residual-bench curves --verify N"), "."], None)]
     per_cell = sorted({round(e["n_episodes"] / n) for e in g.entries.values()
                        if (n := sum(len(c["seeds"]) for c in e["aggregates"]["groups"]))})
     if per_cell:
