@@ -11,8 +11,9 @@ TASKS = ("hopper/clean-v2", "hopper/nonlinear-v2", "hopper/ramp-mismatch-v2")
 @pytest.fixture
 def folders(tmp_path, write_curve_run):
     root = tmp_path / "curves"
-    base, probe, plain_elsewhere = (root / n / "runs" for n in ("v2", "v2-probe-l2", "v2-more-plain"))
-    for d in (base, probe, plain_elsewhere):
+    base, probe, plain_elsewhere, kept = (root / n / "runs" for n in ("v2", "v2-probe-l2", "v2-more-plain",
+                                                                      "v2-keep12"))
+    for d in (base, probe, plain_elsewhere, kept):
         d.mkdir(parents=True)
     write_curve_run(base, "b0", "oracle", 0, {100: [10.0, 20.0], 200: [100.0, 100.0]}, tasks=TASKS)
     write_curve_run(base, "b1", "oracle", 1, {100: [0.0, 0.0]}, tasks=TASKS)
@@ -20,6 +21,8 @@ def folders(tmp_path, write_curve_run):
     write_curve_run(probe, "p1", "oracle", 1, {100: [-10.0, -10.0], 200: [0.0, 0.0]}, hyperparameters=HP, tasks=TASKS)
     write_curve_run(probe, "p2", "oracle", 2, {100: [5.0]}, hyperparameters=HP, tasks=TASKS)
     write_curve_run(plain_elsewhere, "q0", "oracle", 0, {100: [0.0]}, tasks=TASKS)
+    # a representation's kwargs make another representation, not another recipe
+    write_curve_run(kept, "k0", "oracle", 0, {100: [70.0]}, tasks=TASKS, hyperparameters={"representation": {"keep": 12}})
     return root
 
 
@@ -38,6 +41,7 @@ def test_each_probe_run_is_compared_with_the_plain_run_of_its_seed(folders):
     assert "s0 +30*, s1 -10*" in md             # no platform recorded: flagged
     assert "v2-probe-l2: hopper/train-mixed/oracle seed 2" in md
     assert "v2-more-plain" not in md            # a folder of the plain recipe is no probe
+    assert "v2-keep12" not in md                # nor one of a representation's kwargs
 
 
 def test_bad_folders_are_named(folders, tmp_path):

@@ -28,7 +28,7 @@ def board(tmp_path):
         ids = {"quick": [_run(store, "action_rg2d_seq", "action_rg2d_seq", s, "quick", [10.0 * (s + 1), 30.0 * (s + 1)])
                          for s in range(3)],
                "smoke": [_run(store, "action_rg2d_seq", "action_rg2d_seq", s, "smoke", [-500.0]) for s in range(2)],
-               "kw": [_run(store, "phase_action_rg", "phase_action_rg", s, "quick", [7.0], kwargs={"keep": 12})
+               "kw": [_run(store, "phase_action_rg", "phase_action_rg", s, "quick", [7.0], kwargs={"keep": 6})
                       for s in range(2)],
                "other_kw": [_run(store, "phase_action_rg_all", "phase_action_rg", 0, "quick", [-99.0])]}
         for name, rids in (("action_rg2d_seq", ids["quick"] + ids["smoke"]), ("phase_action_rg", ids["kw"]),
@@ -48,16 +48,22 @@ ROWS = [{"env": "hopper", "task": "nonlinear", "representation": "action_rg2d_se
          "mean": -82.3, "sd": 39.1}]
 
 
+KW6 = dict(ROWS[1], representation_kwargs={"keep": 6}, label="phase_action_rg, 6 pairs kept")
+
+
 def test_ours_is_mean_and_sd_over_runs_of_the_per_run_task_mean(board):
-    seq, kw, missing = reproduce(str(board), rows=ROWS, version="v2")
+    seq, kw, missing = reproduce(str(board), rows=[ROWS[0], KW6, ROWS[2]], version="v2")
     want = summarize([20.0, 40.0, 60.0])      # per-run means of (10, 30) x (s + 1); smoke runs left out
     assert seq["budget"] == "quick" and seq["n"] == 3
     assert seq["ours"]["mean"] == pytest.approx(want.mean) and seq["ours"]["sd"] == pytest.approx(want.sd)
     assert seq["ours"]["ci95_low"] == pytest.approx(want.ci95_low) and seq["sign_agrees"] is True
-    # representation kwargs select the runs: keep=12 only
+    # representation kwargs select the runs: keep=6 only
     assert kw["n"] == 2 and kw["ours"]["mean"] == pytest.approx(7.0)
     assert missing["ours"] is None and missing["n"] == 0
-    md = render_reproduction([seq, kw, missing], "v2")
+    # the paper's "12 pairs kept" is every built-in's default keep: the plain run
+    (kept,) = reproduce(str(board), rows=[ROWS[1]], version="v2")
+    assert kept["n"] == 1 and kept["ours"]["mean"] == pytest.approx(-99.0)
+    md = render_reproduction([seq, kept, missing], "v2")
     assert "| hopper nonlinear | action_rg2d_seq (train-mixed) | +103.7 ± 77.6 | +40.0 ± 20.0 |" in md
     assert "phase_action_rg, 12 pairs kept" in md and "CI [+30.3, +62.1]" in md
     assert "| hopper switch-delay | history (train-safe-mix) | -82.3 ± 39.1 | not measured yet |" in md
@@ -152,6 +158,30 @@ def test_a_row_without_board_runs_is_read_from_the_learning_curves(curves_board)
     # a checkpoint can be asked for: at 50k all three runs count
     (row,) = reproduce(str(curves_board), rows=[CURVE_ROW], version="v2", checkpoint=50000)
     assert row["steps"] == 50000 and row["n"] == 3 and row["ours"]["mean"] == pytest.approx((2 + 5 + 9) / 3)
+
+
+def test_a_row_with_representation_kwargs_reads_the_curve_runs_trained_with_them(tmp_path, write_curve_run):
+    # one recipe per folder: the kwargs runs in a sibling of v2 (--out leaderboard/curves/v2-keep6)
+    runs, kept_runs, probe = (tmp_path / "curves" / name / "runs" for name in ("v2", "v2-keep6", "v2-probe"))
+    for d in (runs, kept_runs, probe, tmp_path / "curves" / "v1-keep12" / "runs"):
+        d.mkdir(parents=True)
+    for s in range(2):     # --hyperparameters '{"representation": {"keep": 6}}': the row's runs
+        write_curve_run(kept_runs, f"k{s}", "phase_action_rg", s, {100000: [40.0 + 10 * s]},
+                        hyperparameters={"representation": {"keep": 6}})
+    write_curve_run(runs, "all", "phase_action_rg", 5, {100000: [-900.0]})                # every pair kept
+    write_curve_run(probe, "recipe", "phase_action_rg", 6, {100000: [-800.0]},            # kwargs + a recipe
+                    hyperparameters={"representation": {"keep": 6}, "sac": {"delta_l2": 1.0}})
+    write_curve_run(tmp_path / "curves" / "v1-keep12" / "runs", "v1", "phase_action_rg", 7,   # another version
+                    {100000: [-700.0]}, hyperparameters={"representation": {"keep": 6}})
+    spelt = tmp_path / "curves" / "v2-keep12" / "runs"                                    # the default, spelt out
+    spelt.mkdir(parents=True)
+    write_curve_run(spelt, "k12", "phase_action_rg", 8, {100000: [-600.0]}, hyperparameters={"representation": {"keep": 12}})
+    (row,) = reproduce(str(tmp_path), rows=[KW6], version="v2")
+    assert row["source"] == "curves" and row["n"] == 2 and row["ours"]["mean"] == pytest.approx(45.0)
+    # keep = 12 is the default: the plain run and the one that spells it out
+    for r in (ROWS[1], dict(ROWS[1], representation_kwargs={})):
+        (row,) = reproduce(str(tmp_path), rows=[r], version="v2")
+        assert row["n"] == 2 and row["ours"]["mean"] == pytest.approx((-900.0 - 600.0) / 2)
 
 
 def test_curves_are_not_read_when_a_budget_is_asked_for_and_bad_checkpoints_are_named(curves_board):

@@ -57,11 +57,14 @@ def _means(rows, by_task=False):
 
 
 def probe_folders(root):
-    """The curve folders under ``root`` whose runs change the recipe (have hyperparameters)."""
+    """The curve folders under ``root`` whose runs change the recipe (have hyperparameters
+    other than a representation's kwargs, which make another representation, not another
+    recipe: ``reproduction`` reads those)."""
     found = []
     for name in sorted(os.listdir(root)) if os.path.isdir(root) else ():
         folder = os.path.join(root, name)
-        if any(st["spec"].get("hyperparameters") for st, _ in curves.live_runs(folder)):
+        if any(set(st["spec"].get("hyperparameters") or {}) - {"representation"}
+               for st, _ in curves.live_runs(folder)):
             found.append(folder)
     return found
 

@@ -3,15 +3,17 @@
 The rows are data (``leaderboard/paper_rows.toml``). For each, this
 benchmark's value comes from the board's shipped runs (``runs/<id>.json`` of
 every entry under ``entries/``): the runs of the same representation (and
-representation kwargs), env and training mixture at one budget; per run the
+representation kwargs, less those equal to a built-in's defaults), env and training mixture at one budget; per run the
 mean paired diff on the row's task (the benchmark version's canonical id),
 then mean +- SD over runs, the 95% t-interval over runs, n = runs -- the
 paper's own unit (2-3 training seeds).
 
 Where the board has no such runs at a non-smoke budget, the value comes from
 the learning curves (``curves/<version>/`` in the board folder, made by
-``residual-bench curves``): the curve runs of the same representation, env and
-mixture under the version's own recipe (no ``--hyperparameters``) that
+``residual-bench curves``): the curve runs of the same representation (and
+kwargs: ``--hyperparameters '{"representation": {"keep": 12}}'``), env and
+mixture under the version's own recipe (no other ``--hyperparameters``; read from
+``curves/<version>`` and its siblings ``curves/<version>-*``, e.g. ``v2-keep12``) that
 have episodes on the row's task (evaluated while training, or later by
 ``residual-bench curves-eval``), at one checkpoint -- the largest that at least two
 of them reached (else the largest any reached) -- with the same per-run
@@ -78,11 +80,33 @@ def _board_runs(board_dir):
     return out
 
 
+def _effective(representation, kwargs):
+    """A built-in representation's kwargs less those equal to its defaults (``keep = 12`` is
+    hopper's and every built-in's default: the paper's "12 pairs kept" is the plain
+    representation); another representation's as they are."""
+    import dataclasses
+
+    from residual_bench.features.registry import BUILTINS
+    from residual_bench.features.state import Representation
+
+    kwargs = dict(kwargs or {})
+    if representation not in BUILTINS:
+        return kwargs
+    defaults = {f.name: f.default for f in dataclasses.fields(Representation)}
+    return {k: v for k, v in kwargs.items() if k not in defaults or defaults[k] != v}
+
+
 def _curve_match(row, st, version, kwargs):
+    """A curve run of the row's representation, kwargs, env and mixture under the version's own
+    recipe: its hyperparameters may name the representation's kwargs (``{"representation":
+    {"keep": 12}}``, the only way a curve run gets them), nothing else (SAC, encoder, alpha)."""
     sp = st["spec"]
+    hp = dict(sp.get("hyperparameters") or {})
+    own = hp.pop("representation", None) or {}
+    got = (sp.get("identity") or {}).get("representation_kwargs")
     return (sp["env"] == row["env"] and sp["mixture"] == row["mixture"] and sp["benchmark_version"] == version
-            and _represents(sp, row["representation"]) and not sp.get("hyperparameters")
-            and ((sp.get("identity") or {}).get("representation_kwargs") or {}) == kwargs)
+            and _represents(sp, row["representation"]) and not hp
+            and _effective(row["representation"], own if got is None else got) == kwargs)
 
 
 def _from_curves(row, curve_runs, version, task, kwargs, checkpoint=None):
@@ -105,13 +129,24 @@ def _from_curves(row, curve_runs, version, task, kwargs, checkpoint=None):
     return (checkpoint, means) if means else None
 
 
+def _curve_folders(board_dir, version):
+    """``<board>/curves/<version>`` and its sibling folders ``<version>-*`` (one recipe per
+    folder: a representation's kwargs, e.g. ``v2-keep12``, get their own; the recipe probes
+    there never match a row, see :func:`_curve_match`)."""
+    root = os.path.join(board_dir, "curves")
+    names = sorted(os.listdir(root)) if os.path.isdir(root) else []
+    return [os.path.join(root, n) for n in names if (n == version or n.startswith(f"{version}-"))
+            and os.path.isdir(os.path.join(root, n, "runs"))]
+
+
 def reproduce(board_dir=None, *, budget=None, version=None, rows=None, curves_dir=None, checkpoint=None):
     """One dict per paper row: the paper's numbers beside ours (see the module doc).
 
     ``budget``: the budget whose runs count (default: for each row the largest
     of paper / standard / quick that has runs). ``version``: the benchmark
     version (default: the latest). ``curves_dir``: the learning curves a row
-    without board runs is read from (default ``<board_dir>/curves/<version>``;
+    without board runs is read from (default ``<board_dir>/curves/<version>`` and its
+    ``<version>-*`` siblings;
     not read when ``budget`` is given); ``checkpoint``: their training step
     (default: per row, see the module doc). Each dict's ``source`` is
     ``"board"``, ``"curves"`` (with ``steps``, the checkpoint) or None."""
@@ -123,16 +158,17 @@ def reproduce(board_dir=None, *, budget=None, version=None, rows=None, curves_di
     if checkpoint is not None and (isinstance(checkpoint, bool) or not isinstance(checkpoint, int)
                                    or checkpoint < 1):
         raise ValueError(f"checkpoint must be a positive int (training steps), got {checkpoint!r}")
-    curve_runs = [] if budget is not None else curves.live_runs(
-        curves_dir or os.path.join(board_dir, "curves", version))
+    curve_runs = [] if budget is not None else [
+        run for folder in ([curves_dir] if curves_dir else _curve_folders(board_dir, version))
+        for run in curves.live_runs(folder)]
     out = []
     for r in rows if rows is not None else paper_rows():
         task = canonical_task(f"{r['env']}/{r['task']}", version)
-        kwargs = r.get("representation_kwargs") or {}
+        kwargs = _effective(r["representation"], r.get("representation_kwargs"))
         match = [(row, eps) for row, eps in runs.values()
                  if row["env"] == r["env"] and _represents(row, r["representation"])
                  and row["mixture"] == r["mixture"] and row["benchmark_version"] == version
-                 and (row["identity"].get("representation_kwargs") or {}) == kwargs
+                 and _effective(r["representation"], row["identity"].get("representation_kwargs")) == kwargs
                  and row["budget"] != "smoke" and (budget is None or row["budget"] == budget)]
         budgets = [b for b in BUDGET_ORDER if any(row["budget"] == b for row, _ in match)]
         res = dict(r, task_id=task, budget=None, n=0, ours=None, sign_agrees=None, source=None, steps=None)
@@ -174,7 +210,10 @@ def render_reproduction(results, version):
         "the budget column then says `curve, N steps`). Made by `residual-bench reproduce`.", "",
         "Where our tasks differ from the paper's: the tasks are v2's (graded delay, coupled mismatch, "
         "recalibrated stress; `tasks/v2/CALIBRATION.md`), the experts are ours (`agents/experts/`), and "
-        "the residual recipe is the version's `protocol.toml`.", "",
+        "the residual recipe is the version's `protocol.toml`. A row's representation kwargs equal to a "
+        "built-in's defaults select the plain runs (`keep = 12` is the default: hopper has 12 "
+        "action-effect pairs, so \"12 pairs kept\" is plain `phase_action_rg`); other kwargs are read "
+        f"from `curves/{version}-*` folders trained with `--hyperparameters '{{\"representation\": {{...}}}}'`.", "",
         "| env, task | representation (training) | paper | ours: mean ± SD | 95% CI | n | budget | sign agrees |",
         "| --- | --- | ---: | ---: | --- | ---: | --- | --- |",
     ]
