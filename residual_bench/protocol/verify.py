@@ -45,8 +45,8 @@ from residual_bench._resources import data_dir
 from residual_bench.protocol import core, export, platform
 from residual_bench.protocol.board.entry import read_entry, verify_entry
 
-__all__ = ["VerificationError", "verify_entry_file", "verify_board", "verify_curve_row", "residual_actor", "check_installed",
-           "submission_folder", "spec_of", "rerun_paired", "elsewhere_tally", "count_elsewhere"]
+__all__ = ["VerificationError", "verify_entry_file", "verify_board", "verify_curve_row", "residual_actor",
+           "check_installed", "submission_folder", "spec_of", "rerun_paired", "elsewhere_tally", "count_elsewhere"]
 
 
 class VerificationError(ValueError):

@@ -182,10 +182,8 @@ def rank_gap(a: dict, b: dict) -> dict | None:
     ca, cb = _cells_by_task(a), _cells_by_task(b)
     if ca is None or cb is None or set(ca[0]) != set(cb[0]):
         return None
-    order = list(ca[0])
-    sa = ca[1][:, [ca[0][k] for k in order]]
-    sb = cb[1][:, [cb[0][k] for k in order]]
-    return stats.difference_ci(sa, sb).to_dict()
+    sb = cb[1][:, [cb[0][k] for k in ca[0]]]            # b's columns in a's task order
+    return stats.difference_ci(ca[1], sb).to_dict()
 
 
 def _headline_key(r):
