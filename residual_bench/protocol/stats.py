@@ -219,14 +219,25 @@ def stratified_bootstrap_ci(scores, statistic: Callable = iqm, n_boot: int = 200
     Returns ``(point, low, high)`` as floats; ``point = statistic(scores)``.
     """
     a = np.ascontiguousarray(_scores_matrix(scores))
+    n_boot = _check_boot(n_boot, alpha)
+    point = float(statistic(a))
+    reps = _replicates(a, statistic, n_boot, np.random.default_rng(seed))
+    low, high = np.percentile(reps, [100 * alpha / 2, 100 * (1 - alpha / 2)])
+    return point, float(low), float(high)
+
+
+def _check_boot(n_boot, alpha) -> int:
     if not 0 < alpha < 1:
         raise ValueError(f"alpha must be in (0, 1), got {alpha}")
     if int(n_boot) < 1:
         raise ValueError(f"n_boot must be >= 1, got {n_boot}")
-    n_boot = int(n_boot)
+    return int(n_boot)
+
+
+def _replicates(a, statistic, n_boot: int, rng) -> np.ndarray:
+    """``statistic`` of ``n_boot`` stratified resamples of the C-contiguous runs x tasks
+    matrix ``a``, drawing ``rng.integers(0, n_runs, size=(n_boot, n_tasks, n_runs))``."""
     n_runs, n_tasks = a.shape
-    point = float(statistic(a))
-    rng = np.random.default_rng(seed)
     idx = rng.integers(0, n_runs, size=(n_boot, n_tasks, n_runs))
     # Replicate b, run i, task j takes a[idx[b, j, i], j].  Make the index
     # C-contiguous as (replicate, run, task) so each resampled matrix is a
@@ -237,8 +248,7 @@ def stratified_bootstrap_ci(scores, statistic: Callable = iqm, n_boot: int = 200
     reps = np.empty(n_boot, dtype=float)
     for b in range(n_boot):
         reps[b] = statistic(np.ascontiguousarray(a[idx[b], cols]))
-    low, high = np.percentile(reps, [100 * alpha / 2, 100 * (1 - alpha / 2)])
-    return point, float(low), float(high)
+    return reps
 
 
 def small_n_widen(point: float, low: float, high: float, n_runs: int,
@@ -354,20 +364,11 @@ def difference_ci(a, b, *, statistic: Callable = iqm, n_boot: int = 2000, seed: 
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"a and b must have the same tasks (columns): got {a.shape[1]} "
                          f"and {b.shape[1]}")
-    if not 0 < alpha < 1:
-        raise ValueError(f"alpha must be in (0, 1), got {alpha}")
-    if int(n_boot) < 1:
-        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
-    n_boot, n_tasks = int(n_boot), a.shape[1]
+    n_boot = _check_boot(n_boot, alpha)
     point = float(statistic(a)) - float(statistic(b))
     rng = np.random.default_rng(seed)
-    cols = np.arange(n_tasks)
-    idx = [np.ascontiguousarray(rng.integers(0, m.shape[0], size=(n_boot, n_tasks, m.shape[0]))
-                                .transpose(0, 2, 1)) for m in (a, b)]
-    reps = np.empty(n_boot, dtype=float)
-    for r in range(n_boot):
-        reps[r] = (statistic(np.ascontiguousarray(a[idx[0][r], cols]))
-                   - statistic(np.ascontiguousarray(b[idx[1][r], cols])))
+    reps = _replicates(a, statistic, n_boot, rng)          # a's draws first, then b's
+    reps -= _replicates(b, statistic, n_boot, rng)
     low, high = np.percentile(reps, [100 * alpha / 2, 100 * (1 - alpha / 2)])
     low, high, provisional = small_n_widen(point, float(low), float(high),
                                            min(a.shape[0], b.shape[0]), small_n_threshold)

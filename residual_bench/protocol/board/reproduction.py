@@ -99,14 +99,14 @@ def _effective(representation, kwargs):
 def _curve_match(row, st, version, kwargs):
     """A curve run of the row's representation, kwargs, env and mixture under the version's own
     recipe: its hyperparameters may name the representation's kwargs (``{"representation":
-    {"keep": 12}}``, the only way a curve run gets them), nothing else (SAC, encoder, alpha)."""
+    {"keep": 12}}``, the only way a curve run gets them, and what its identity's
+    ``representation_kwargs`` is made from), nothing else (SAC, encoder, alpha)."""
     sp = st["spec"]
     hp = dict(sp.get("hyperparameters") or {})
-    own = hp.pop("representation", None) or {}
-    got = (sp.get("identity") or {}).get("representation_kwargs")
+    own = hp.pop("representation", None)
     return (sp["env"] == row["env"] and sp["mixture"] == row["mixture"] and sp["benchmark_version"] == version
             and _represents(sp, row["representation"]) and not hp
-            and _effective(row["representation"], own if got is None else got) == kwargs)
+            and _effective(row["representation"], own) == kwargs)
 
 
 def _from_curves(row, curve_runs, version, task, kwargs, checkpoint=None):
