@@ -232,8 +232,10 @@ def _curves_dir(out, curves=None):
     ``<out>/curves/<default version>`` where it exists (else None)."""
     if curves is not None:
         return curves
-    path = os.path.join(out, "curves", benchmark.default_version())
-    return path if os.path.isdir(os.path.join(path, "runs")) else None
+    from residual_bench.protocol import curves as curves_mod
+
+    path = curves_mod.default_out(benchmark.default_version(), out)
+    return path if curves_mod.has_runs(path) else None
 
 
 def board(out=None, *, curves=None, curve_checkpoints=None):

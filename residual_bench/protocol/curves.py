@@ -54,7 +54,7 @@ from residual_bench.agents import checkpoint
 from residual_bench.protocol import core, platform
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
-           "default_out", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
+           "default_out", "has_runs", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
            "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
            "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
            "largest_shared_checkpoint", "builtin_baselines", "own_seeds"]
@@ -67,8 +67,16 @@ SUMMARY_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "che
 CURVE_BUDGET = "standard"    # min replay size, eval seed base; train steps = the last checkpoint
 
 
-def default_out(version=None):
-    return os.path.join("leaderboard", "curves", benchmark.normalize_version(version))
+def default_out(version=None, board_dir="leaderboard"):
+    """Where a board keeps the learning curves of ``version`` (default: the latest):
+    ``<board_dir>/curves/<version>``; ``curves``, ``curves-eval``, the board, ``verify`` and
+    ``reproduce`` all read them there."""
+    return os.path.join(board_dir, "curves", benchmark.normalize_version(version))
+
+
+def has_runs(path):
+    """Whether ``path`` is a learning-curve folder (it has a ``runs/`` folder)."""
+    return os.path.isdir(os.path.join(path, "runs"))
 
 
 def positive_ints(name, values):
@@ -276,7 +284,7 @@ def live_runs(out):
     """``[(status, episode rows)]`` of the runs under ``out`` that count (one per
     training lineage, as :func:`collect` pools them), the rows of their later
     evaluations (:func:`extras`) included; ``[]`` where ``out`` has no runs."""
-    if not os.path.isdir(os.path.join(out, "runs")):
+    if not has_runs(out):
         return []
     return [(st, _episodes(out, key)) for key, st in sorted(_live_statuses(out).items())]
 
@@ -395,7 +403,7 @@ def _pace(out, spec):
     ``spec``'s env and representation under ``out``; before any ran, the fastest
     of its env's other representations (a lower bound: richer representations
     cost more); None when its env has no run yet."""
-    if not os.path.isdir(os.path.join(out, "runs")):
+    if not has_runs(out):
         return None
     same, env = [], []
     for sp in _live_statuses(out).values():

@@ -149,12 +149,12 @@ def write_recipe(base, probes=None, path=None):
     write the table to ``path`` (default ``<base>/../RECIPE.md``). Returns ``(path, result)``."""
     from residual_bench.agents.checkpoint import atomic_write
 
-    if not os.path.isdir(os.path.join(base, "runs")):
+    if not curves.has_runs(base):
         raise ValueError(f"no curve runs under {base!r} (expected {os.path.join(base, 'runs')}/)")
     root = os.path.dirname(os.path.normpath(base))
     if probes is None:
         probes = [f for f in probe_folders(root) if os.path.normpath(f) != os.path.normpath(base)]
-    missing = [p for p in probes if not os.path.isdir(os.path.join(p, "runs"))]
+    missing = [p for p in probes if not curves.has_runs(p)]
     if missing:
         raise ValueError(f"probe folder(s) without curve runs: {missing}")
     result = compare(base, probes)

@@ -257,9 +257,9 @@ def verify_curve_row(board_dir, name, *, sample=3, all_episodes=False, seed=0, t
         raise ValueError(f"{name!r} is a learning-curve row of the board, trained from a built-in "
                          "baseline: --submission applies to a third party's entry")
     version = benchmark.default_version()
-    cdir = os.path.join(board_dir, "curves", version)
+    cdir = curves.default_out(version, board_dir)
     cp = int(m["steps"]) if m["steps"] else default_checkpoints(version)[0]
-    rows = curve_entries(cdir, cp, version=version) if os.path.isdir(os.path.join(cdir, "runs")) else []
+    rows = curve_entries(cdir, cp, version=version) if curves.has_runs(cdir) else []
     match = [e for e in rows if e["env"] == m["env"] and e["entry"] == m["name"]]
     if not match:
         known = [f"{e['env']}/{e['entry']}" for e in rows]

@@ -32,8 +32,6 @@ paired episodes per checkpoint of every run from its shipped policy.
 
 from __future__ import annotations
 
-import os
-
 from residual_bench import benchmark
 from residual_bench._resources import data_dir
 
@@ -151,10 +149,11 @@ def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None) -> li
     checkpoints first, envs in the benchmark's order; each names the built-in
     baselines still missing on its env (``missing``). No runs: ``[]``."""
     version = benchmark.normalize_version(version)
-    if not os.path.isdir(os.path.join(curves_dir, "runs")):
+    from ..curves import builtin_baselines, has_runs
+
+    if not has_runs(curves_dir):
         return []
     cps = default_checkpoints(version) if checkpoints is None else [_checkpoint(c) for c in checkpoints]
-    from ..curves import builtin_baselines
 
     groups = []
     baselines = builtin_baselines()

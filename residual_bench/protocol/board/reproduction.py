@@ -133,10 +133,11 @@ def _curve_folders(board_dir, version):
     """``<board>/curves/<version>`` and its sibling folders ``<version>-*`` (one recipe per
     folder: a representation's kwargs, e.g. ``v2-keep12``, get their own; the recipe probes
     there never match a row, see :func:`_curve_match`)."""
-    root = os.path.join(board_dir, "curves")
+    own = curves.default_out(version, board_dir)
+    root, name = os.path.split(own)
     names = sorted(os.listdir(root)) if os.path.isdir(root) else []
-    return [os.path.join(root, n) for n in names if (n == version or n.startswith(f"{version}-"))
-            and os.path.isdir(os.path.join(root, n, "runs"))]
+    return [os.path.join(root, n) for n in names if (n == name or n.startswith(f"{name}-"))
+            and curves.has_runs(os.path.join(root, n))]
 
 
 def reproduce(board_dir=None, *, budget=None, version=None, rows=None, curves_dir=None, checkpoint=None):
