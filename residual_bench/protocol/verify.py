@@ -35,7 +35,6 @@ later evaluations on the ramp and switch suites included).
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import re
 
@@ -83,29 +82,31 @@ def spec_of(row, folder):
 def residual_actor(row, policy, spec, factory, task, seed):
     """The deterministic evaluation actor of a run's shipped ``policy`` (bytes),
     built as training built it: the run's SAC config and encoders on the
-    representation's observation spec."""
+    representation's observation spec. Only the policy network is built (its
+    parameter shapes traced, not computed): no replay, critic or optimiser state,
+    nothing compiled but the act function, which every actor of that network shares."""
     import flax.serialization
+    import jax
 
     from residual_bench.agents import make_environment_spec
-    from residual_bench.agents.sac import SACAgent, SACConfig
-    from residual_bench.agents.sac.acting import SACActor
+    from residual_bench.agents.sac import SACConfig
+    from residual_bench.agents.sac.acting import SACActor, dummy_batch
+    from residual_bench.agents.sac.networks import SACNetworks
     from residual_bench.features.encoders import make_encoder
 
     ident = row["identity"]
     cfg = {k: tuple(v) if isinstance(v, list) else v for k, v in ident["residual_sac"].items()}
-    # the replay plays no part in acting: keep it small
-    config = dataclasses.replace(SACConfig(**cfg), max_replay_size=1000, min_replay_size=1000)
     env = core.make_rep_env(core.residual_env(task, seed, alpha=ident["alpha"]), spec, factory)
     env_spec = make_environment_spec(env)
     encoder = make_encoder(env_spec.observations, **ident["encoder"])
-    agent = SACAgent(env_spec, config, seed=int(row["seed"]), encoder=encoder)
-    template = agent.learner.get_variables(["policy"])[0]
+    networks = SACNetworks(env_spec.actions.shape[0], SACConfig(**cfg), encoder)
+    template = jax.eval_shape(networks.policy.init, jax.random.PRNGKey(0), dummy_batch(env_spec.observations))
     try:
         params = flax.serialization.from_bytes(template, policy)
     except (ValueError, KeyError, TypeError) as exc:
         raise VerificationError(f"run {row['run_id']}: the shipped policy does not fit the run's "
                                 f"network ({exc})") from None
-    return SACActor(agent.networks, params=params, deterministic=True)
+    return SACActor(networks, params=params, deterministic=True)
 
 
 def rerun_paired(where, row, spec, factory, actor, episode, tolerance, strict=True):

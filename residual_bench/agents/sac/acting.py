@@ -15,6 +15,12 @@ def _batch(obs):
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32)[None], obs)
 
 
+def dummy_batch(observation_spec):
+    """A batch of one all-zeros observation of ``observation_spec`` (what the networks
+    are initialised on)."""
+    return _batch(jax.tree_util.tree_map(lambda s: np.zeros(s.shape, np.float32), observation_spec))
+
+
 def _f32_leaves(obs):
     """The observation's leaves as float32 numpy copies (what ``_batch`` hands the policy)."""
     return [np.array(x, dtype=np.float32) for x in jax.tree_util.tree_leaves(obs)]
@@ -145,7 +151,7 @@ class SACAgent:
         self.replay = ReplayBuffer(min(config.max_replay_size, 10_000_000), seed=seed,
                                    **replay_layout(env_spec.observations, config.replay_float16),
                                    observation_spec=env_spec.observations, action_shape=act_spec.shape)
-        dummy = _batch(jax.tree_util.tree_map(lambda s: np.zeros(s.shape, np.float32), env_spec.observations))
+        dummy = dummy_batch(env_spec.observations)
         key = jax.random.PRNGKey(seed)
         k_learn, k_act = jax.random.split(key)
         self.learner = SACLearner(self.networks, config, self.replay, k_learn, dummy)
