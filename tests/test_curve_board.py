@@ -65,6 +65,34 @@ def test_entries_are_the_aggregates_of_the_runs_at_the_checkpoint(curves_dir):
     assert at50 == {("hopper", "raw"), ("hopper", "action_rg"), ("hopper", "moments")}
 
 
+def test_an_entry_is_dated_by_the_latest_episodes_its_runs_recorded_there(curves_dir):
+    import json
+
+    def dated():
+        return {(e["env"], e["entry"]): e["date"] for e in curve_entries(curves_dir, cp, version="v2")}
+
+    cp = 100000
+    assert set(dated().values()) == {"—"}             # runs made before runs recorded dates
+    for key, dates in (("raw0", {"50000": "2026-11-30", "100000": "2026-12-01"}),
+                       ("raw1", {"100000": "2026-12-03"})):
+        path = curves_dir / "runs" / f"{key}.json"
+        path.write_text(json.dumps(dict(json.loads(path.read_text()), dates=dates)))
+    assert dated()[("hopper", "raw")] == "2026-12-03" and dated()[("hopper", "action_rg")] == "—"
+    # a later evaluation at the checkpoint dates it too (and one at another checkpoint does not)
+    (curves_dir / "evals").mkdir()
+    (curves_dir / "evals" / "raw2.json").write_text(json.dumps({"run_key": "raw2", "evaluations": [
+        {"checkpoint": 100000, "tasks": ["hopper/ramp-delay-v2"], "date": "2026-12-09"},
+        {"checkpoint": 50000, "tasks": ["hopper/ramp-delay-v2"], "date": "2026-12-20"}]}))
+    assert dated()[("hopper", "raw")] == "2026-12-09"
+    cp = 50000
+    assert dated()[("hopper", "raw")] == "2026-12-20"
+    board = curves_dir.parent.parent
+    render_board(board / "entries", board, curves_dir=curves_dir)
+    (raw,) = [r for r in parse_board((board / "README.md").read_text()) if r["name"] == "raw"
+              and r["scope"] == "hopper"]
+    assert raw["date"] == "2026-12-09"
+
+
 def test_groups_rank_per_env_privileged_apart_and_name_what_is_missing(curves_dir):
     groups = curve_groups(curves_dir, version="v2")
     assert default_checkpoints("v2") == (100000,)

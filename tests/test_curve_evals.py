@@ -45,6 +45,9 @@ def test_a_later_evaluation_equals_evaluating_while_training_and_is_verified(tmp
     (ev,) = status["evaluations"]
     assert ev["checkpoint"] == 300 and sorted(ev["tasks"]) == sorted(set(fixed) - {"hopper/mismatch-v2"})
     assert ev["platform"] and ev["policy_sha256"]
+    run_status = json.loads(open(f"{out}/runs/{one['run_key']}.json").read())
+    assert ev["date"] == core.today() == run_status["dates"]["300"]       # the board's Date column
+    assert curves.result_dates(out, one["run_key"], run_status) == {300: core.today()}
     # nothing twice; the readers see the new episodes
     assert curve_evals.evaluate_more(out, ["eval-fixed"], log=logs.append) == {"runs": 0, "episodes": 0}
     ((_, rows),) = curves.live_runs(out)

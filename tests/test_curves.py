@@ -170,6 +170,9 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
     from residual_bench.protocol import platform
 
     assert status["platform"] == {"300": platform.signature(), "600": platform.signature()}
+    from residual_bench.protocol.core import today
+
+    assert status["dates"] == {"300": today(), "600": today()}      # the board's Date column
     st_path = tmp_path / "curves" / "runs" / f"{key}.json"
     st = json.loads(st_path.read_text())
     st["platform"]["600"] = dict(st["platform"]["600"], cpu="another CPU")

@@ -137,6 +137,7 @@ def test_curve_runs_continue_from_their_state_when_interrupted_or_extended(tmp_p
     status = json.load(open(f"{out}/runs/{fresh['run_key']}.json"))
     assert status["complete"] and status["extended_from"] == short["run_key"]
     assert status["steps"]["1500"] > status["steps"]["300"]         # it trained on after the state
+    assert set(status["dates"]) == {"300", "1500"}                   # the kept checkpoint's date kept
     assert _episodes(out, fresh["run_key"]) == want
     assert [(s["checkpoint"], s["runs"]) for s in curves.collect(out)] == [(300, 1), (1500, 1)]
     assert curves.verify_curves(out, log=lambda m: None)["checkpoints"] == 2

@@ -113,6 +113,13 @@ def eval_tasks(env, budget, version=None):
     return out
 
 
+def today():
+    """Today's date (UTC), ISO: the date a result is recorded with."""
+    import datetime
+
+    return datetime.datetime.now(datetime.timezone.utc).date().isoformat()
+
+
 def code_version():
     """The git commit of the checkout when there is one, else the package version."""
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -121,7 +121,7 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
                                      "run_key": key})
                 ext["evaluations"].append({"checkpoint": cp, "tasks": tasks, "eval_seeds": list(eval_seeds),
                                            "policy_sha256": sha, "platform": platform.signature(),
-                                           "code_version": core.code_version(),
+                                           "code_version": core.code_version(), "date": core.today(),
                                            "wall_s": round(time.time() - t0, 1)})
                 js, cs = curves.extra_paths(out, key)
                 os.makedirs(os.path.dirname(js), exist_ok=True)

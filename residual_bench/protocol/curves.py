@@ -54,7 +54,7 @@ from residual_bench.agents import checkpoint
 from residual_bench.protocol import core, platform
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
-           "default_out", "has_runs", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
+           "default_out", "has_runs", "result_dates", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
            "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
            "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
            "largest_shared_checkpoint", "builtin_baselines", "own_seeds"]
@@ -273,6 +273,19 @@ def extras(out, key):
     return status, (_read_csv(cs) if os.path.exists(cs) else [])
 
 
+def result_dates(out, key, status):
+    """``{checkpoint: ISO date}``: the latest date run ``key`` (``status``) recorded episodes at
+    each checkpoint, while training (``status["dates"]``) or in a later evaluation
+    (:func:`extras`); checkpoints made before runs recorded dates are absent."""
+    dates = {int(cp): d for cp, d in status.get("dates", {}).items()}
+    ext, _ = extras(out, key)
+    for ev in (ext or {}).get("evaluations", ()):
+        if ev.get("date"):
+            cp = int(ev["checkpoint"])
+            dates[cp] = max(dates.get(cp, ev["date"]), ev["date"])
+    return dates
+
+
 def _episodes(out, key):
     """Run ``key``'s paired episodes: those of its training-time evaluations, then
     those of its later ones (:func:`extras`)."""
@@ -452,7 +465,8 @@ def run_curve(spec, out, log=print, deadline=None):
         rows = [dict(r, run_key=key) for r in old_rows]
         for field in ("steps", "train_wall_s", "eval_wall_s", "policy_sha256"):
             status[field] = {str(cp): st[field][str(cp)] for cp in kept}
-        status["platform"] = {str(cp): st["platform"][str(cp)] for cp in kept if str(cp) in st.get("platform", {})}
+        for field in ("platform", "dates"):
+            status[field] = {str(cp): st[field][str(cp)] for cp in kept if str(cp) in st.get(field, {})}
         status.update(checkpoints_done=list(kept), privileged_used=st["privileged_used"],
                       code_version=st["code_version"],
                       resumed=st.get("resumed", []) + [{"steps": resume["steps"], "from": source,
@@ -489,6 +503,7 @@ def run_curve(spec, out, log=print, deadline=None):
         status["eval_wall_s"][str(cp)] = round(time.time() - te, 1)
         status["policy_sha256"][str(cp)] = digest
         status.setdefault("platform", {})[str(cp)] = platform.signature()     # what verify compares
+        status.setdefault("dates", {})[str(cp)] = core.today()
         status["privileged_used"] = status["privileged_used"] or any(bool(e.privileged_used) for e in rep_envs)
         write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
         write_json(os.path.join(out, "runs", f"{key}.json"), status)

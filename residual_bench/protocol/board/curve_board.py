@@ -25,6 +25,9 @@ a training run of ``C`` steps (it stops at the first episode boundary at or afte
   privileged runs -- measured, the run file's ``privileged_used`` -- shown apart);
 * **missing**: the built-in baselines with no run at ``C`` on the env, named under
   the group, so the board says what is still to train.
+* **date**: the latest day any of an entry's runs recorded episodes at ``C`` (the
+  run file's ``dates``, a later evaluation's ``date``: ``curves.result_dates``); "—"
+  for runs made before runs recorded dates.
 
 Verification is the curves': ``residual-bench curves --verify N`` re-runs ``N``
 paired episodes per checkpoint of every run from its shipped policy.
@@ -90,13 +93,17 @@ def curve_entries(curves_dir, checkpoint: int, *, version=None, link=None) -> li
     then name (see the module doc). ``link`` is what an entry's name links to. A run
     is privileged when its file says it was handed privileged information
     (``privileged_used``) or, where the file does not say, when its manifest declares it."""
-    return _entries(_live_runs(curves_dir), _checkpoint(checkpoint), benchmark.normalize_version(version),
-                    link, {})
+    return _entries(curves_dir, _live_runs(curves_dir), _checkpoint(checkpoint),
+                    benchmark.normalize_version(version), link, {})
 
 
-def _entries(live, checkpoint, version, link, declared):
-    """:func:`curve_entries` over ``live`` (``curves.live_runs``' runs, read once by the
-    caller); ``declared`` caches :func:`_declared` per baseline across calls."""
+def _entries(curves_dir, live, checkpoint, version, link, declared):
+    """:func:`curve_entries` over ``live`` (``curves.live_runs``' runs of ``curves_dir``,
+    read once by the caller); ``declared`` caches :func:`_declared` per baseline across
+    calls. An entry's date is the latest its runs recorded episodes at ``checkpoint``
+    (``curves.result_dates``), "—" where none of them recorded one."""
+    from ..curves import result_dates
+
     budget = curve_budget(checkpoint)
     by_entry: dict = {}
     for status, rows in live:
@@ -110,6 +117,7 @@ def _entries(live, checkpoint, version, link, declared):
             declared[spec["entry"]] = _declared(spec["entry"])
         key = (spec["env"], _entry_name(spec, declared[spec["entry"]][0]))
         by_entry.setdefault(key, []).append((status, spec, spec.get("run_key") or eps[0]["run_key"], eps))
+    dates = {}
     out = []
     for (env, name), runs in sorted(by_entry.items(), key=lambda kv: (env_sort_key(kv[0][0]), kv[0][1])):
         privileged_runs = []
@@ -130,9 +138,12 @@ def _entries(live, checkpoint, version, link, declared):
                       "return_expert": float(e["return_expert"])} for e in eps])
                 if used:
                     privileged_runs.append(run_key)
+                if (day := result_dates(curves_dir, run_key, status).get(checkpoint)) is not None:
+                    dates[(env, name)] = max(dates.get((env, name), day), day)
             agg = aggregate(store, name)
         out.append({
-            "schema_version": 2, "entry": name, "benchmark_version": version, "date": "—",
+            "schema_version": 2, "entry": name, "benchmark_version": version,
+            "date": dates.get((env, name), "—"),
             "manifest": {"name": name, "kind": "representation", "budget": budget,
                          "benchmark_version": version, "train_seeds": agg["train_seeds"],
                          "privileged": False},
@@ -159,7 +170,7 @@ def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None) -> li
     baselines = builtin_baselines()
     live, declared = _live_runs(curves_dir), {}
     for cp in sorted(set(cps), reverse=True):
-        entries = _entries(live, cp, version, link, declared)
+        entries = _entries(curves_dir, live, cp, version, link, declared)
         for env in sorted({e["env"] for e in entries}, key=env_sort_key):
             mine = [e for e in entries if e["env"] == env]
             (g,) = board_groups(mine, default_version=version)

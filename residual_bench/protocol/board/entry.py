@@ -70,7 +70,9 @@ def atomic_write(path, data) -> Path:
 
 
 def _today() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).date().isoformat()
+    from ..core import today
+
+    return today()
 
 
 # --------------------------------------------------------------------------- #
