@@ -20,7 +20,10 @@ tensor representations and raw): build the representation env and a residual
 SAC agent with ``max_replay_size = --steps``, record a real stream, compile
 and run a few updates, fill the replay to ``--steps`` transitions by cycling
 the stream, run updates again, and report the process's peak RSS
-(``ru_maxrss``) -- the goal is <= 4 GB -- with the replay's own byte count.
+(``ru_maxrss``) with the replay's own byte count. The recorded stream (whole
+observations, kept to cycle through while filling) is this benchmark's, not a
+run's: ``run GB`` is the peak less the stream's bytes, what a training run at
+``--steps`` holds -- the goal is <= 4 GB.
 
     python benchmarks/replay_memory.py [--steps 400000] [--stream 1500] [--measure] [--only ant/action_rg2d_full]
 """
@@ -150,9 +153,10 @@ def measure_one(env, name, steps, stream_n, float16):
     for _ in range(3):
         agent.learner.step()
     jax.block_until_ready(agent.learner.state)
+    stream_bytes = sum(np.asarray(x).nbytes for tr in stream for x in jax.tree_util.tree_leaves(tr))
     return {"env": env, "name": name, "float16": float16, "steps": len(rb),
             "replay_bytes": rb.nbytes, "rss_ready": rss_ready, "rss_end": _rss_bytes(),
-            "peak": _peak_bytes(), "wall_s": time.time() - t0}
+            "peak": _peak_bytes(), "stream_bytes": stream_bytes, "wall_s": time.time() - t0}
 
 
 def measure(args):
@@ -166,7 +170,7 @@ def measure(args):
     print(f"\nTable 2: measured peak RSS of a training process with {args.steps} transitions in its replay "
           f"(goal <= {GOAL / 1e9:.0f} GB)")
     print(f"{'env/representation':38s} {'f16':>4s} {'replay B/tr':>11s} {'replay GB':>9s} {'RSS before':>10s} "
-          f"{'peak RSS GB':>11s}  goal")
+          f"{'peak RSS GB':>11s} {'stream GB':>9s} {'run GB':>7s}  goal (run GB)")
     for env, name in configs:
         for f16 in ((False, True) if args.float16 else (False,)):
             cmd = [sys.executable, os.path.abspath(__file__), "--child", f"{env}/{name}", "--steps",
@@ -178,9 +182,11 @@ def measure(args):
                 print(f"{env + '/' + name:38s} {str(f16):>4s}  failed: {err}")
                 continue
             r = json.loads(line[-1])
+            run = r["peak"] - r["stream_bytes"]
             print(f"{env + '/' + name:38s} {'yes' if f16 else 'no':>4s} {r['replay_bytes'] / r['steps']:11.0f} "
-                  f"{r['replay_bytes'] / 1e9:9.2f} {r['rss_ready'] / 1e9:10.2f} {r['peak'] / 1e9:11.2f}  "
-                  f"{'met' if r['peak'] <= GOAL else 'NOT met'}  ({r['wall_s']:.0f} s)", flush=True)
+                  f"{r['replay_bytes'] / 1e9:9.2f} {r['rss_ready'] / 1e9:10.2f} {r['peak'] / 1e9:11.2f} "
+                  f"{r['stream_bytes'] / 1e9:9.2f} {run / 1e9:7.2f}  "
+                  f"{'met' if run <= GOAL else 'NOT met'}  ({r['wall_s']:.0f} s)", flush=True)
 
 
 def main():

@@ -371,3 +371,21 @@ def test_agent_refuses_a_replay_that_does_not_fit_before_training():
     with pytest.raises(ReplayMemoryError, match=r"KB per transition x max_replay_size 10000000 = .* GB, "
                                                 r"but only .* GB of memory is available"):
         SACAgent(spec, config)
+
+
+def test_learner_returns_the_compile_heap_once_after_its_first_update(monkeypatch):
+    """The first update compiles (hundreds of MB of scratch heap on a tensor
+    representation); the learner hands the freed heap back to the OS right after
+    it, once, so a long run does not carry it beside its replay."""
+    from residual_bench.agents import memory
+    from residual_bench.agents.sac import learning
+
+    calls = []
+    monkeypatch.setattr(learning.memory, "release_freed_memory", lambda: calls.append(1) or True)
+    _, agent = _filled_agent(seed=3)
+    agent.learner.step()
+    assert calls == [1]
+    agent.learner.step()
+    agent.learner.step()
+    assert calls == [1]
+    assert isinstance(memory.release_freed_memory(), bool)   # the real one runs (or says it cannot)

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from residual_bench.agents import memory
 from residual_bench.agents.sac import networks as nets
 from residual_bench.agents.specs import Learner
 
@@ -222,6 +223,7 @@ class SACLearner(Learner):
         self._decoder = self._pipelined = None
         self.state = init(key, dummy_obs)
         self.metrics = {}
+        self._compiled = False
 
     #: "split": two programs per update (policy half + act, then critic half), so
     #: the environment can step while the critic half runs; "fused": one program
@@ -245,11 +247,15 @@ class SACLearner(Learner):
         state = self.state
         if self.pipeline == "fused":
             self.state, self.metrics, action, act_key = fused_step(state, batch, act_obs, act_key)
-            return action, act_key
-        batch = jax.device_put(batch)   # one transfer, read by both programs
-        pol, k_critic, mp, action, act_key = policy_step(state, batch, act_obs, act_key)
-        cri, mc = critic_step(state, batch, k_critic)
-        self.state, self.metrics = _merge(pol, cri, mp, mc)
+        else:
+            batch = jax.device_put(batch)   # one transfer, read by both programs
+            pol, k_critic, mp, action, act_key = policy_step(state, batch, act_obs, act_key)
+            cri, mc = critic_step(state, batch, k_critic)
+            self.state, self.metrics = _merge(pol, cri, mp, mc)
+        if not self._compiled:          # the first update compiled: its scratch heap is garbage now
+            self._compiled = True
+            jax.block_until_ready(self.state)
+            memory.release_freed_memory()
         return action, act_key
 
     def step(self):
