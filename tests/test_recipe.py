@@ -49,3 +49,29 @@ def test_bad_folders_are_named(folders, tmp_path):
         recipe.write_recipe(str(tmp_path / "nowhere"))
     with pytest.raises(ValueError, match="probe folder\\(s\\) without curve runs: .*nope"):
         recipe.write_recipe(str(folders / "v2"), [str(folders / "nope")])
+
+
+def test_a_probe_folder_can_be_the_base_of_a_probe_that_adds_to_its_recipe(tmp_path, write_curve_run):
+    """e.g. a float16 replay on top of the band encoder: compared with the band run of
+    its seed (not the plain one), and the change shown is the float16 setting alone."""
+    band = {"encoder": {"rg2d": "band"}}
+    band16 = {"encoder": {"rg2d": "band"}, "sac": {"replay_float16": True}}
+    root = tmp_path / "curves"
+    for n in ("v2", "v2-band", "v2-band-f16"):
+        (root / n / "runs").mkdir(parents=True)
+    write_curve_run(root / "v2" / "runs", "c0", "action_rg2d_full", 0, {100: [0.0, 0.0]}, tasks=TASKS)
+    write_curve_run(root / "v2-band" / "runs", "b0", "action_rg2d_full", 0, {100: [20.0, 20.0]},
+                    hyperparameters=band, tasks=TASKS)
+    write_curve_run(root / "v2-band-f16" / "runs", "f0", "action_rg2d_full", 0, {100: [25.0, 25.0]},
+                    hyperparameters=band16, tasks=TASKS)
+    _, result = recipe.write_recipe(str(root / "v2-band"), [str(root / "v2-band-f16")])
+    (pair,) = result["pairs"]
+    assert pair["delta"] == pytest.approx(5.0)                       # against band, not the plain 0
+    assert pair["hyperparameters"] == {"sac": {"replay_float16": True}}
+    # against the plain recipe the same probe run changes both settings
+    _, result = recipe.write_recipe(str(root / "v2"), [str(root / "v2-band-f16")])
+    (pair,) = result["pairs"]
+    assert pair["delta"] == pytest.approx(25.0) and pair["hyperparameters"] == band16
+    # a base run of the probe's own recipe is not its twin
+    _, result = recipe.write_recipe(str(root / "v2-band-f16"), [str(root / "v2-band-f16")])
+    assert result["pairs"] == [] and [u["seed"] for u in result["unpaired"]] == [0]

@@ -6,7 +6,11 @@ LayerNorm critic, an L2 penalty on the residual action. Each probe run is
 paired with the plain run (the version's own recipe, in the ``base`` folder)
 of the same env, mixture, representation and training seed; both are
 evaluated on the same tasks and evaluation seeds, so at a checkpoint both
-reached their difference is the probe's effect on that seed:
+reached their difference is the probe's effect on that seed. The base may be
+a probe folder itself (e.g. the band encoder's, to see what a float16 replay
+adds to it): a probe run's twin is the base run whose hyperparameters are
+contained in its own (the most specific where several are), and the change
+reported is what the probe adds to them:
 
     delta = mean diff (probe run) - mean diff (plain run),   on the fixed suite
 
@@ -30,14 +34,54 @@ __all__ = ["compare", "render", "write_recipe", "probe_folders"]
 
 
 def _by_seed(folder):
-    """``{(env, mixture, representation, seed): (hyperparameters, fixed rows, all rows, platforms)}``."""
+    """``{(env, mixture, representation, seed): [(hyperparameters, fixed rows, all rows, platforms)]}``
+    (one item per run of that key: a folder may hold runs of several recipes)."""
     out = {}
     for st, rows in curves.live_runs(folder):
         sp = st["spec"]
         rows = curves.own_seeds({sp["run_key"]: st}, rows)     # probe and plain run on the same seeds
-        out[(sp["env"], sp["mixture"], sp["representation"], int(sp["seed"]))] = (
-            sp.get("hyperparameters") or {}, curves.fixed_suite(rows), rows, st.get("platform") or {})
+        out.setdefault((sp["env"], sp["mixture"], sp["representation"], int(sp["seed"])), []).append(
+            (sp.get("hyperparameters") or {}, curves.fixed_suite(rows), rows, st.get("platform") or {}))
     return out
+
+
+def _contains(big, small):
+    """True when every setting of ``small`` is in ``big`` (nested dicts compared key by key)."""
+    for k, v in small.items():
+        if k not in big:
+            return False
+        if isinstance(v, dict) and isinstance(big[k], dict):
+            if not _contains(big[k], v):
+                return False
+        elif big[k] != v:
+            return False
+    return True
+
+
+def _minus(big, small):
+    """The settings of ``big`` that ``small`` does not have (nested dicts key by key)."""
+    out = {}
+    for k, v in big.items():
+        if k not in small:
+            out[k] = v
+        elif isinstance(v, dict) and isinstance(small[k], dict):
+            rest = _minus(v, small[k])
+            if rest:
+                out[k] = rest
+        elif small[k] != v:
+            out[k] = v
+    return out
+
+
+def _size(hp):
+    return sum(_size(v) if isinstance(v, dict) else 1 for v in hp.values())
+
+
+def _twin(base, key, hp):
+    """The base run of ``key`` whose hyperparameters ``hp`` changes: contained in ``hp``,
+    not equal to it, the most specific such; None where there is none."""
+    cands = [v for v in base.get(key, ()) if v[0] != hp and _contains(hp, v[0])]
+    return max(cands, key=lambda v: _size(v[0])) if cands else None
 
 
 def _platforms(a, b):
@@ -72,29 +116,33 @@ def probe_folders(root):
 def compare(base, probes):
     """Pairs of probe and plain runs (module doc): ``{"pairs": [...], "unpaired": [...]}``.
 
-    Each pair: ``probe`` (folder name), ``hyperparameters``, ``env``,
+    Each pair: ``probe`` (folder name), ``hyperparameters`` (what the probe changes
+    in its twin's: all of its own against the plain recipe), ``env``,
     ``mixture``, ``representation``, ``seed``, ``checkpoint``, ``probe_diff``,
     ``plain_diff``, ``delta``, ``tasks`` (``{task: delta}``) and ``platform``
     (None when both checkpoints were made on one platform, else what differs:
     on two platforms one training seed does not train the same, so such a pair
     compares two samples of the seed distribution, not the change alone)."""
-    plain = {k: v for k, v in _by_seed(base).items() if not v[0]}
+    plain = _by_seed(base)
     pairs, unpaired = [], []
     for folder in probes:
         name = os.path.basename(os.path.normpath(folder))
-        for key, (hp, fixed, rows, plats) in sorted(_by_seed(folder).items()):
+        runs = [(key, *run) for key, rs in sorted(_by_seed(folder).items())
+                for run in sorted(rs, key=lambda v: json.dumps(v[0], sort_keys=True))]
+        for key, hp, fixed, rows, plats in runs:
             if not hp:
                 continue
-            twin = plain.get(key)
+            twin = _twin(plain, key, hp)
             if twin is None:
                 unpaired.append({"probe": name, "hyperparameters": hp, "env": key[0], "mixture": key[1],
                                  "representation": key[2], "seed": key[3]})
                 continue
             pm, bm = _means(fixed), _means(twin[1])
             pt, bt = _means(rows, by_task=True), _means(twin[2], by_task=True)
+            change = _minus(hp, twin[0])
             for cp in sorted(set(pm) & set(bm)):
                 tasks = {t: pt[(c, t)] - bt[(c, t)] for (c, t) in pt if c == cp and (c, t) in bt}
-                pairs.append({"probe": name, "hyperparameters": hp, "env": key[0], "mixture": key[1],
+                pairs.append({"probe": name, "hyperparameters": change, "env": key[0], "mixture": key[1],
                               "representation": key[2], "seed": key[3], "checkpoint": cp,
                               "probe_diff": pm[cp], "plain_diff": bm[cp], "delta": pm[cp] - bm[cp],
                               "tasks": tasks,
@@ -110,8 +158,9 @@ def render(result, base):
     pairs = result["pairs"]
     lines = ["# The residual recipe: probes beside the plain recipe", "",
              f"Made by `residual-bench recipe` from the curve folders under `leaderboard/curves/`. Each probe run "
-             f"is paired with the plain run (`{os.path.basename(os.path.normpath(base))}/`, the version's own "
-             "recipe) of the same env, mixture, representation and training seed; delta = probe's mean paired "
+             f"is paired with its base run (in `{os.path.basename(os.path.normpath(base))}/`: the run whose "
+             "hyperparameters the probe's contain, the version's own recipe where it has none; 'change' is what "
+             "the probe adds) of the same env, mixture, representation and training seed; delta = probe's mean paired "
              "diff minus the plain run's, on the fixed suite (same tasks and evaluation seeds). One training "
              "seed is one paired comparison: a mean delta over 1-2 seeds is a hint, not evidence. A pair made "
              "on two platforms (marked *) trains differently even without the change.", "",
