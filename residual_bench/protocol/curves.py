@@ -57,7 +57,7 @@ __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "ru
            "default_out", "has_runs", "result_dates", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
            "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
            "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
-           "largest_shared_checkpoint", "builtin_baselines", "own_seeds"]
+           "largest_shared_checkpoint", "builtin_baselines", "own_seeds", "merge_hyperparameters"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -87,10 +87,11 @@ def positive_ints(name, values):
     return [int(v) for v in vals]
 
 
-def _merge(base, over):
+def merge_hyperparameters(base, over):
+    """``base`` with the settings of ``over`` on top (nested dicts merged key by key)."""
     out = dict(base)
     for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = merge_hyperparameters(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
 
@@ -165,8 +166,8 @@ def curve_specs(envs, representations, seeds, checkpoints, *, mixture=None, vers
                 mix = mixture or (man.mixtures or P.default_mixtures)[0]
                 man = submission.adapt_manifest(man, CURVE_BUDGET, [env], [mix], seeds=[seed], version=version)
                 if hyperparameters:
-                    man = dataclasses.replace(man, hyperparameters=_merge(man.hyperparameters,
-                                                                          hyperparameters))
+                    man = dataclasses.replace(
+                        man, hyperparameters=merge_hyperparameters(man.hyperparameters, hyperparameters))
                 (spec,) = submission.run_specs(man, tasks, eval_seeds, entry=man.name, folder=man.folder,
                                                train_steps=cps[-1])
                 spec["checkpoints"] = cps

@@ -46,16 +46,9 @@ def _by_seed(folder):
 
 
 def _contains(big, small):
-    """True when every setting of ``small`` is in ``big`` (nested dicts compared key by key)."""
-    for k, v in small.items():
-        if k not in big:
-            return False
-        if isinstance(v, dict) and isinstance(big[k], dict):
-            if not _contains(big[k], v):
-                return False
-        elif big[k] != v:
-            return False
-    return True
+    """True when every setting of ``small`` is in ``big`` (nested dicts compared key by key):
+    putting ``small`` on top of ``big`` changes nothing."""
+    return curves.merge_hyperparameters(big, small) == big
 
 
 def _minus(big, small):
