@@ -167,7 +167,7 @@ def _cmd_curves(args):
             if not args.time_limit > 0:
                 raise SystemExit(f"--time-limit must be a positive number of minutes, got {args.time_limit}")
             deadline = time.time() + 60.0 * args.time_limit
-        summary = curves.run_curves(specs, out, workers=args.workers, deadline=deadline)
+        summary = curves.run_curves(specs, out, workers=args.workers, deadline=deadline, lockstep=args.lockstep)
         print(summary)
     if args.verify:
         from residual_bench.protocol.verify import VerificationError
@@ -371,6 +371,10 @@ def build_parser():
     cv.add_argument("--suites", default="eval-fixed")
     cv.add_argument("--version", default=None)
     cv.add_argument("--workers", type=int, default=1)
+    cv.add_argument("--lockstep", type=int, default=1, metavar="S",
+                    help="train up to S seeds of one setting side by side in one process, their SAC updates "
+                         "in one program per step (results bit-identical to one run at a time; whether it is "
+                         "faster depends on the machine: benchmarks/lockstep_speed.py)")
     cv.add_argument("--time-limit", type=float, default=None, metavar="MIN",
                     help="begin no training segment that would not reach its next checkpoint within MIN "
                          "minutes of now (a stopped run keeps its state and continues on the next call)")

@@ -51,7 +51,8 @@ __all__ = [
     "Budget", "get_budget", "residual_config", "resolved_alpha", "resolved_encoders", "eval_tasks",
     "code_version", "run_episode", "PassiveActor", "ZeroResidual", "residual_env",
     "expert_return", "expert_sha256", "folder_sha256", "run_identity",
-    "make_representation", "make_rep_env", "entry_point", "policy_bytes", "train_residual", "paired_episodes", "evaluate_paired",
+    "make_representation", "make_rep_env", "entry_point", "policy_bytes", "training_setup", "train_residual",
+    "paired_episodes", "evaluate_paired",
     "execute_run",
 ]
 
@@ -344,6 +345,26 @@ def training_lineage(spec) -> dict:
     return _jsonable({**readable, "identity": ident})
 
 
+def training_setup(spec, factory=None):
+    """``(train_env, agent)`` of a representation run spec, untrained: its
+    training mixture's residual env under its representation, and the residual
+    SAC agent of its budget, settings and seed (what :func:`train_residual`
+    trains; ``benchmarks/`` time the same)."""
+    from residual_bench.agents import make_environment_spec
+    from residual_bench.agents.sac import SACAgent
+    from residual_bench.features.encoders import make_encoder
+
+    version = spec["benchmark_version"]
+    hp = spec.get("hyperparameters") or {}
+    config = residual_config(get_budget(spec["budget"], version), version=version, **_sac_overrides(hp))
+    task = f"{spec['env']}/{spec['mixture']}-{version}"
+    train_env = make_rep_env(residual_env(task, int(spec["seed"]), alpha=resolved_alpha(hp, version)),
+                             spec, factory)
+    env_spec = make_environment_spec(train_env)
+    encoder = make_encoder(env_spec.observations, **resolved_encoders(hp, version))
+    return train_env, SACAgent(env_spec, config, seed=int(spec["seed"]), encoder=encoder)
+
+
 def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=None, on_state=None,
                    resume=None):
     """Train the residual of a representation run spec.
@@ -368,13 +389,9 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
     Returns ``(agent, info, train_env)``; ``info`` holds the training steps,
     episodes, wall time and last returns (from the start of the run, resumed
     or not)."""
-    from residual_bench.agents import EnvironmentLoop, make_environment_spec
-    from residual_bench.agents.sac import SACAgent
-    from residual_bench.features.encoders import make_encoder
+    from residual_bench.agents import EnvironmentLoop, lockstep
 
-    version = spec["benchmark_version"]
-    hp = spec.get("hyperparameters") or {}
-    budget = get_budget(spec["budget"], version)
+    budget = get_budget(spec["budget"], spec["benchmark_version"])
     steps = int(spec.get("train_steps") or budget.train_steps)
     cps = _checkpoint_steps(checkpoints, steps)
     if cps and not callable(on_checkpoint):
@@ -388,13 +405,7 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
         if resume["lineage"] != lineage:
             raise ValueError("resume: the state is of another training lineage than this spec "
                              f"(state: {json.dumps(resume['lineage'], sort_keys=True)[:300]}...)")
-    config = residual_config(budget, version=version, **_sac_overrides(hp))
-    task = f"{spec['env']}/{spec['mixture']}-{version}"
-    train_env = make_rep_env(residual_env(task, int(spec["seed"]), alpha=resolved_alpha(hp, version)),
-                             spec, factory)
-    env_spec = make_environment_spec(train_env)
-    encoder = make_encoder(env_spec.observations, **resolved_encoders(hp, version))
-    agent = SACAgent(env_spec, config, seed=int(spec["seed"]), encoder=encoder)
+    train_env, agent = training_setup(spec, factory)
     t0 = time.time()
     loop = EnvironmentLoop(train_env, agent, logger=log)
     results, wall0, done = [], 0.0, []
@@ -414,13 +425,16 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
         if target > loop.steps:             # run(num_steps) stops at the first episode boundary >= target
             results += loop.run(num_steps=target - loop.steps)
         if target in cps:                   # (a target already passed pauses here, as it would have)
-            on_checkpoint(agent, loop.steps, train_env)
+            with lockstep.away():           # no updates here: seeds in lockstep do not wait for this one
+                on_checkpoint(agent, loop.steps, train_env)
             done.append(target)
             if on_state is not None:
-                on_state({"format": TRAINING_STATE_FORMAT, "lineage": lineage, "steps": loop.steps,
-                          "episodes": loop.episodes, "checkpoints_done": list(done), "results": list(results),
-                          "agent": agent.save_state(), "env": train_env.rng_state(),
-                          "privileged_used": train_env.privileged_used, "train_wall_s": wall0 + time.time() - t0})
+                with lockstep.away():
+                    on_state({"format": TRAINING_STATE_FORMAT, "lineage": lineage, "steps": loop.steps,
+                              "episodes": loop.episodes, "checkpoints_done": list(done), "results": list(results),
+                              "agent": agent.save_state(), "env": train_env.rng_state(),
+                              "privileged_used": train_env.privileged_used,
+                              "train_wall_s": wall0 + time.time() - t0})
     info = {"train_steps": sum(r["episode_length"] for r in results), "train_episodes": len(results),
             "train_wall_s": wall0 + time.time() - t0,
             "train_return_last": float(np.mean([r["episode_return"] for r in results[-5:]]))}

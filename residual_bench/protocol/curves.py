@@ -57,7 +57,8 @@ __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "ru
            "default_out", "has_runs", "result_dates", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
            "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
            "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
-           "largest_shared_checkpoint", "builtin_baselines", "own_seeds", "merge_hyperparameters"]
+           "largest_shared_checkpoint", "builtin_baselines", "own_seeds", "merge_hyperparameters",
+           "lockstep_groups"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -588,19 +589,75 @@ def _run_claimed(spec, out, log=print, deadline=None):
         os.unlink(lock)
 
 
+def lockstep_groups(specs, size):
+    """``specs`` in groups of up to ``size`` runs that differ only in their seed
+    (same env, mixture, representation, settings and checkpoints), each group in
+    the order the specs came; ``size=1``: one run per group."""
+    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+        raise ValueError(f"lockstep must be a positive int (seeds per process), got {size!r}")
+    by, order = {}, []
+    for spec in specs:
+        k = json.dumps({f: v for f, v in spec.items() if f not in ("seed", "run_key")}, sort_keys=True, default=str)
+        if k not in by:
+            by[k] = []
+            order.append(k)
+        by[k].append(spec)
+    return [g[i:i + size] for k in order for g in (by[k],) for i in range(0, len(g), size)]
+
+
+def _run_group(specs, out, log=print, deadline=None):
+    """Run ``specs`` (one :func:`lockstep_groups` group) in this process:
+    ``[(spec, outcome or exception)]``. Several runs train side by side, one
+    thread each, their SAC updates in one program per step
+    (:mod:`residual_bench.agents.lockstep`: bit-identical to each run alone)."""
+    if len(specs) == 1:
+        try:
+            return [(specs[0], _run_claimed(specs[0], out, log, deadline=deadline))]
+        except Exception as e:  # noqa: BLE001 -- one failed run must not end the sweep
+            return [(specs[0], e)]
+    import threading
+
+    from residual_bench.agents import lockstep
+
+    group, outcomes = lockstep.Lockstep(), [None] * len(specs)
+
+    def work(i):
+        try:
+            with lockstep.joined(group):
+                outcomes[i] = _run_claimed(specs[i], out, log, deadline=deadline)
+        except Exception as e:  # noqa: BLE001
+            outcomes[i] = e
+
+    threads = [threading.Thread(target=work, args=(i,), name=f"seed{s['seed']}", daemon=True)
+               for i, s in enumerate(specs)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if group.dispatches:
+        log(f"[curves] lockstep {specs[0]['env']}/{specs[0]['representation']} seeds "
+            f"{[s['seed'] for s in specs]}: {group.updates} updates in {group.dispatches} programs "
+            f"({group.updates / group.dispatches:.2f} per program)")
+    return list(zip(specs, outcomes))
+
+
 def _run_one(args):
-    spec, out, deadline = args
+    specs, out, deadline = args
     from residual_bench import _quiet  # noqa: F401  (headless defaults in a fresh process)
 
-    return _run_claimed(spec, out, deadline=deadline)
+    return [(s, o if not isinstance(o, BaseException) else RuntimeError(f"{type(o).__name__}: {o}"))
+            for s, o in _run_group(specs, out, deadline=deadline)]
 
 
-def run_curves(specs, out, log=print, workers=1, deadline=None):
+def run_curves(specs, out, log=print, workers=1, deadline=None, lockstep=1):
     """Run the curve specs not yet complete in ``out`` (``workers`` processes);
     returns ``{"done": n, "skipped": n, "out_of_time": n, "failed": [(label, error)]}``.
     ``deadline`` (a ``time.time()`` value, e.g. the end of a session or of a
     cluster job): no training segment is begun that would not reach its next
-    checkpoint by then (:func:`run_curve`); a run stopped so keeps its state."""
+    checkpoint by then (:func:`run_curve`); a run stopped so keeps its state.
+    ``lockstep`` (seeds per process): up to that many runs that differ only in
+    their seed train side by side in one process (:func:`lockstep_groups`);
+    their results are those of the runs alone, bit for bit."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive int, got {workers!r}")
     _check_deadline(deadline)
@@ -611,40 +668,45 @@ def run_curves(specs, out, log=print, workers=1, deadline=None):
             skipped += 1
         else:
             todo.append(spec)
-    log(f"[curves] {len(todo)} run(s) to do, {skipped} already complete in {out}")
+    groups = lockstep_groups(todo, lockstep)
+    log(f"[curves] {len(todo)} run(s) to do, {skipped} already complete in {out}"
+        + (f"; {len(groups)} process group(s) in lockstep" if lockstep > 1 and todo else ""))
     summary = {"done": 0, "skipped": skipped, "out_of_time": 0, "failed": []}
     label = lambda s: f"{s['env']}/{s['mixture']}/{s['representation']}/seed{s['seed']}"  # noqa: E731
-    if workers == 1:
-        for spec in todo:
-            try:
-                outcome = _run_claimed(spec, out, log, deadline=deadline)
-            except Exception as e:  # noqa: BLE001 -- one failed run must not end the sweep
-                summary["failed"].append((label(spec), f"{type(e).__name__}: {e}"))
-                log(f"[curves] {label(spec)} failed: {type(e).__name__}: {e}")
-                continue
+
+    def count(spec, outcome, quiet):
+        if isinstance(outcome, BaseException):
+            summary["failed"].append((label(spec), f"{type(outcome).__name__}: {outcome}"))
+            log(f"[curves] {label(spec)} failed: {type(outcome).__name__}: {outcome}")
+        elif outcome == "out of time":
+            summary["out_of_time"] += 1
+            if not quiet:
+                log(f"[curves] {label(spec)} stopped or not started: out of time")
+        else:
+            summary["done" if outcome == "done" else "skipped"] += 1
             if outcome == "claimed":
                 log(f"[curves] {label(spec)} is being run by another process; skipped")
-            summary[{"done": "done", "out of time": "out_of_time"}.get(outcome, "skipped")] += 1
+            elif not quiet:
+                log(f"[curves] {label(spec)} {'complete' if outcome == 'done' else outcome}")
+
+    if workers == 1:
+        for group in groups:
+            for spec, outcome in _run_group(group, out, log, deadline=deadline):
+                count(spec, outcome, quiet=True)
         return summary
     import concurrent.futures
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        futures = {pool.submit(_run_one, (spec, out, deadline)): spec for spec in todo}
+        futures = {pool.submit(_run_one, (group, out, deadline)): group for group in groups}
         for fut in concurrent.futures.as_completed(futures):
-            spec = futures[fut]
             try:
-                outcome = fut.result()
-                if outcome == "out of time":
-                    summary["out_of_time"] += 1
-                    log(f"[curves] {label(spec)} stopped or not started: out of time")
-                    continue
-                summary["done" if outcome == "done" else "skipped"] += 1
-                log(f"[curves] {label(spec)} {'complete' if outcome == 'done' else outcome}")
-            except Exception as e:  # noqa: BLE001
-                summary["failed"].append((label(spec), f"{type(e).__name__}: {e}"))
-                log(f"[curves] {label(spec)} failed: {type(e).__name__}: {e}")
+                results = fut.result()
+            except Exception as e:  # noqa: BLE001 -- the worker itself died
+                results = [(spec, e) for spec in futures[fut]]
+            for spec, outcome in results:
+                count(spec, outcome, quiet=False)
     return summary
 
 

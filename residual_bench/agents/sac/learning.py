@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from residual_bench.agents import memory
+from residual_bench.agents import lockstep, memory
 from residual_bench.agents.sac import networks as nets
 from residual_bench.agents.specs import Learner
 
@@ -222,6 +222,7 @@ class SACLearner(Learner):
         init, self._update = jit_update(networks, config, self.target_entropy)
         self._decoder = self._pipelined = None
         self.state = init(key, dummy_obs)
+        self._dummy_act_obs = jax.tree_util.tree_map(lambda x: x[0], dummy_obs)
         self.metrics = {}
         self._compiled = False
 
@@ -245,7 +246,11 @@ class SACLearner(Learner):
         sample, policy_step, critic_step, fused_step = self._steps()
         batch = sample(self.config.batch_size)
         state = self.state
-        if self.pipeline == "fused":
+        group = lockstep.current()
+        if group is not None:       # seeds in lockstep: this update runs in one program with theirs
+            self.state, self.metrics, action, act_key = group.update(fused_step, state, batch, act_obs, act_key,
+                                                                     self._dummy_act_obs)
+        elif self.pipeline == "fused":
             self.state, self.metrics, action, act_key = fused_step(state, batch, act_obs, act_key)
         else:
             batch = jax.device_put(batch)   # one transfer, read by both programs
