@@ -36,30 +36,19 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 warnings.filterwarnings("ignore")
 
 
+def _stepper(env, representation, seed):
+    """The training loop of one run (``sac_speed``'s resumable step loop) on its
+    env and agent as ``core.train_residual`` builds them."""
+    from sac_speed import _Stepper
+
+    return _Stepper(*_setup(env, representation, seed))
+
+
 def _setup(env, representation, seed):
     from residual_bench.protocol import core, curves
 
     (spec,) = curves.curve_specs([env], [representation], [seed], [100_000])
     return core.training_setup(spec)
-
-
-class _Stepper:
-    """The EnvironmentLoop's inner step, counted in steps (episodes restart)."""
-
-    def __init__(self, env, agent):
-        self.env, self.agent, self.ts = env, agent, None
-
-    def run(self, n):
-        env, agent, ts = self.env, self.agent, self.ts
-        for _ in range(n):
-            if ts is None or ts.last():
-                ts = env.reset()
-                agent.observe_first(ts)
-            action = agent.select_action(ts.observation)
-            ts = env.step(action)
-            agent.observe(action, ts)
-            agent.update()
-        self.ts = ts
 
 
 def _file_barrier(folder, name, parties, timeout=900):
@@ -74,8 +63,7 @@ def _file_barrier(folder, name, parties, timeout=900):
 def _worker_alone(args):
     from residual_bench import _quiet  # noqa: F401
 
-    env, agent = _setup(args.env, args.representation, args.seed)
-    st = _Stepper(env, agent)
+    st = _stepper(args.env, args.representation, args.seed)
     st.run(args.warmup)
     _file_barrier(args.barrier, f"seed{args.seed}", args.parties)
     t0 = time.perf_counter_ns()
@@ -94,8 +82,7 @@ def _worker_lockstep(args):
 
     def work(seed):
         try:
-            env, agent = _setup(args.env, args.representation, seed)
-            st = _Stepper(env, agent)
+            st = _stepper(args.env, args.representation, seed)
             with lockstep.joined(group):
                 st.run(args.warmup)
                 with lockstep.away():

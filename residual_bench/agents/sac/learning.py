@@ -228,7 +228,8 @@ class SACLearner(Learner):
 
     #: "split": two programs per update (policy half + act, then critic half), so
     #: the environment can step while the critic half runs; "fused": one program
-    #: (the whole update + act). Same numbers either way.
+    #: (the whole update + act). Same numbers either way. In lockstep
+    #: (``agents.lockstep``) the fused program runs, inside the group's one.
     pipeline = "fused"
 
     def _steps(self):
