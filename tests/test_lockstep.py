@@ -109,7 +109,8 @@ def test_lockstep_groups_gather_the_seeds_of_one_setting():
     groups = curves.lockstep_groups(specs, 2)
     assert [[(s["representation"], s["seed"]) for s in g] for g in groups] == [
         [("raw", 0), ("raw", 1)], [("raw", 2)], [("oracle", 0), ("oracle", 1)], [("oracle", 2)]]
-    assert [len(g) for g in curves.lockstep_groups(specs, 1)] == [1] * 6
+    # one at a time: the sweep's own seed-major order is kept
+    assert curves.lockstep_groups(specs, 1) == [[s] for s in specs]
     for bad in (0, True, 1.5):
         with pytest.raises(ValueError, match="lockstep must be a positive int"):
             curves.lockstep_groups(specs, bad)

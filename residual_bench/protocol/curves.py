@@ -592,9 +592,12 @@ def _run_claimed(spec, out, log=print, deadline=None):
 def lockstep_groups(specs, size):
     """``specs`` in groups of up to ``size`` runs that differ only in their seed
     (same env, mixture, representation, settings and checkpoints), each group in
-    the order the specs came; ``size=1``: one run per group."""
+    the order the specs came; ``size=1``: one run per group, in the specs'
+    (seed-major) order."""
     if isinstance(size, bool) or not isinstance(size, int) or size < 1:
         raise ValueError(f"lockstep must be a positive int (seeds per process), got {size!r}")
+    if size == 1:
+        return [[spec] for spec in specs]
     by, order = {}, []
     for spec in specs:
         k = json.dumps({f: v for f, v in spec.items() if f not in ("seed", "run_key")}, sort_keys=True, default=str)
