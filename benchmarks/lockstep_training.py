@@ -41,14 +41,10 @@ def _stepper(env, representation, seed):
     env and agent as ``core.train_residual`` builds them."""
     from sac_speed import _Stepper
 
-    return _Stepper(*_setup(env, representation, seed))
-
-
-def _setup(env, representation, seed):
     from residual_bench.protocol import core, curves
 
     (spec,) = curves.curve_specs([env], [representation], [seed], [100_000])
-    return core.training_setup(spec)
+    return _Stepper(*core.training_setup(spec))
 
 
 def _file_barrier(folder, name, parties, timeout=900):

@@ -374,7 +374,7 @@ def build_parser():
     cv.add_argument("--lockstep", type=int, default=1, metavar="S",
                     help="train up to S seeds of one setting side by side in one process, their SAC updates "
                          "in one program per step (results bit-identical to one run at a time; whether it is "
-                         "faster depends on the machine: benchmarks/lockstep_speed.py)")
+                         "faster depends on the machine: benchmarks/lockstep_training.py)")
     cv.add_argument("--time-limit", type=float, default=None, metavar="MIN",
                     help="begin no training segment that would not reach its next checkpoint within MIN "
                          "minutes of now (a stopped run keeps its state and continues on the next call)")

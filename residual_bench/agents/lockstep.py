@@ -89,16 +89,17 @@ class Lockstep:
         self.dispatches = 0
         self.updates = 0
 
-    def update(self, fused_step, state, batch, act_obs, act_key, dummy_obs):
+    def update(self, fused_step, state, batch, act_obs, act_key, dummy_act):
         """Run ``fused_step(state, batch, act_obs, act_key)`` (a learner's jitted
         fused update) together with the other members' pending updates; returns
         its ``(state, metrics, action, act_key)``. ``act_obs=None`` (no action
-        wanted) runs the update on ``dummy_obs`` and returns ``None`` for the
-        action and key: the state is the same either way."""
+        wanted) runs the update on ``dummy_act`` (an observation and a key of
+        the learner's shapes) and returns ``None`` for the action and key: the
+        state is the same either way."""
         tid = threading.get_ident()
         acts = act_obs is not None
         if not acts:
-            act_obs, act_key = dummy_obs, jax.random.PRNGKey(0)
+            act_obs, act_key = dummy_act
         with self._cv:
             if tid not in self._members:
                 self._members.append(tid)
@@ -124,9 +125,8 @@ class Lockstep:
     def _dispatch_if_ready(self):
         if not self._waiting or any(t not in self._waiting for t in self._members):
             return
-        order = [t for t in self._members if t in self._waiting] + \
-            [t for t in self._waiting if t not in self._members]
-        pending = [(t, self._waiting.pop(t)) for t in order]
+        # a waiting thread is a member (only it could leave, and it is waiting): all members wait
+        pending = [(t, self._waiting.pop(t)) for t in self._members]
         fused = tuple(p[0] for _, p in pending)
         program = self._programs.get(fused)
         if program is None:

@@ -613,11 +613,14 @@ def _run_group(specs, out, log=print, deadline=None):
     ``[(spec, outcome or exception)]``. Several runs train side by side, one
     thread each, their SAC updates in one program per step
     (:mod:`residual_bench.agents.lockstep`: bit-identical to each run alone)."""
-    if len(specs) == 1:
+    def attempt(spec):
         try:
-            return [(specs[0], _run_claimed(specs[0], out, log, deadline=deadline))]
+            return _run_claimed(spec, out, log, deadline=deadline)
         except Exception as e:  # noqa: BLE001 -- one failed run must not end the sweep
-            return [(specs[0], e)]
+            return e
+
+    if len(specs) == 1:
+        return [(specs[0], attempt(specs[0]))]
     import threading
 
     from residual_bench.agents import lockstep
@@ -625,11 +628,8 @@ def _run_group(specs, out, log=print, deadline=None):
     group, outcomes = lockstep.Lockstep(), [None] * len(specs)
 
     def work(i):
-        try:
-            with lockstep.joined(group):
-                outcomes[i] = _run_claimed(specs[i], out, log, deadline=deadline)
-        except Exception as e:  # noqa: BLE001
-            outcomes[i] = e
+        with lockstep.joined(group):
+            outcomes[i] = attempt(specs[i])
 
     threads = [threading.Thread(target=work, args=(i,), name=f"seed{s['seed']}", daemon=True)
                for i, s in enumerate(specs)]

@@ -222,7 +222,8 @@ class SACLearner(Learner):
         init, self._update = jit_update(networks, config, self.target_entropy)
         self._decoder = self._pipelined = None
         self.state = init(key, dummy_obs)
-        self._dummy_act_obs = jax.tree_util.tree_map(lambda x: x[0], dummy_obs)
+        # what a lockstep group acts on when this learner wants no action (agents.lockstep)
+        self._dummy_act = (jax.tree_util.tree_map(lambda x: x[0], dummy_obs), jax.random.PRNGKey(0))
         self.metrics = {}
         self._compiled = False
 
@@ -250,7 +251,7 @@ class SACLearner(Learner):
         group = lockstep.current()
         if group is not None:       # seeds in lockstep: this update runs in one program with theirs
             self.state, self.metrics, action, act_key = group.update(fused_step, state, batch, act_obs, act_key,
-                                                                     self._dummy_act_obs)
+                                                                     self._dummy_act)
         elif self.pipeline == "fused":
             self.state, self.metrics, action, act_key = fused_step(state, batch, act_obs, act_key)
         else:
