@@ -8,16 +8,12 @@ import pytest
 
 from residual_bench.protocol import core, curve_evals, curves
 from residual_bench.protocol.verify import VerificationError
+from tiny_spec import tiny_spec
 
 
 def _tiny(tasks, episodes=1):
     (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [300], eval_episodes=episodes)
-    spec = dict(spec, eval_tasks=list(tasks))
-    spec["hyperparameters"] = dict(spec["hyperparameters"],
-                                   sac={"min_replay_size": 200, "batch_size": 16, "hidden_sizes": [16, 16]})
-    spec["identity"] = core.run_identity(spec)
-    spec["run_key"] = curves.run_key(spec)
-    return spec
+    return tiny_spec(spec, eval_tasks=list(tasks))
 
 
 def _rows(path):

@@ -10,17 +10,7 @@ import pytest
 
 from residual_bench.agents import checkpoint
 from residual_bench.protocol import core, curves
-
-
-def _tiny(spec, min_replay=200):
-    """A spec whose residual learns within a few hundred steps (small nets, early updates)."""
-    spec = dict(spec)
-    spec["hyperparameters"] = dict(spec["hyperparameters"],
-                                   sac={"min_replay_size": min_replay, "batch_size": 16,
-                                        "hidden_sizes": [16, 16]})
-    spec["identity"] = core.run_identity(spec)
-    spec["run_key"] = curves.run_key(spec)
-    return spec
+from tiny_spec import tiny_spec
 
 
 def _policy_bytes(agent):
@@ -31,7 +21,7 @@ def _policy_bytes(agent):
 
 def test_evaluating_at_checkpoints_does_not_change_training():
     (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [600])
-    spec = _tiny(spec)
+    spec = tiny_spec(spec)
     seen = []
 
     def on_checkpoint(agent, steps, train_env):
@@ -96,7 +86,7 @@ def test_each_baseline_trains_on_its_own_mixture_unless_one_is_asked_for():
 
 def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_path):
     (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [300, 600], eval_episodes=1)
-    spec = _tiny(spec)
+    spec = tiny_spec(spec)
     out = str(tmp_path / "curves")
     logs = []
     summary = curves.run_curves([spec], out, log=logs.append)
@@ -177,7 +167,7 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
     st = json.loads(st_path.read_text())
     st["platform"]["600"] = dict(st["platform"]["600"], cpu="another CPU")
     st_path.write_text(json.dumps(st))
-    with pytest.raises(VerificationError, match=f"@ 300: hopper/.* re-run residual return .* != stored"):
+    with pytest.raises(VerificationError, match="@ 300: hopper/.* re-run residual return .* != stored"):
         curves.verify_curves(out, log=logs.append)        # 300 was made here: still compared
     st["platform"]["300"] = dict(st["platform"]["300"], packages={"mujoco": "0.0"})
     st_path.write_text(json.dumps(st))

@@ -14,7 +14,8 @@ import pytest
 import residual_bench as rb
 from residual_bench.agents import EnvironmentLoop, lockstep, make_environment_spec
 from residual_bench.agents.sac import SACAgent, SACConfig
-from residual_bench.protocol import core, curves
+from residual_bench.protocol import curves
+from tiny_spec import tiny_spec
 
 SMALL = SACConfig(min_replay_size=200, batch_size=32, hidden_sizes=(32, 32), learning_rate=3e-3)
 
@@ -116,15 +117,6 @@ def test_lockstep_groups_gather_the_seeds_of_one_setting():
             curves.lockstep_groups(specs, bad)
 
 
-def _tiny(spec):
-    spec = dict(spec)
-    spec["hyperparameters"] = dict(spec["hyperparameters"], sac={"min_replay_size": 200, "batch_size": 16,
-                                                                 "hidden_sizes": [16, 16]})
-    spec["identity"] = core.run_identity(spec)
-    spec["run_key"] = curves.run_key(spec)
-    return spec
-
-
 def _stored(out, key):
     st = json.loads((out / "runs" / f"{key}.json").read_text())
     with open(out / "runs" / f"{key}.csv") as f:
@@ -133,7 +125,7 @@ def _stored(out, key):
 
 
 def test_curve_runs_in_lockstep_store_what_the_runs_alone_store(tmp_path):
-    specs = [_tiny(s) for s in curves.curve_specs(["hopper"], ["raw"], [0, 1], [300, 600], eval_episodes=1)]
+    specs = [tiny_spec(s) for s in curves.curve_specs(["hopper"], ["raw"], [0, 1], [300, 600], eval_episodes=1)]
     logs = []
     summary = curves.run_curves(specs, str(tmp_path / "lockstep"), log=logs.append, lockstep=2)
     assert summary == {"done": 2, "skipped": 0, "out_of_time": 0, "failed": []}

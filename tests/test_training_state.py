@@ -9,15 +9,11 @@ import pytest
 
 from residual_bench.agents.replay import ReplayBuffer
 from residual_bench.protocol import core, curves
+from tiny_spec import tiny_spec
 
 
-def _tiny(spec, steps):
-    spec = dict(spec, train_steps=steps)
-    spec["hyperparameters"] = dict(spec["hyperparameters"],
-                                   sac={"min_replay_size": 200, "max_replay_size": 400, "batch_size": 16,
-                                        "hidden_sizes": [16, 16]})
-    spec["identity"] = core.run_identity(spec)
-    return spec
+def _tiny(spec, steps, **fields):
+    return tiny_spec(spec, sac={"max_replay_size": 400}, train_steps=steps, **fields)
 
 
 def _obs(rng, t):
@@ -101,9 +97,7 @@ def test_a_run_resumed_or_extended_from_a_state_trains_as_the_run_never_stopped(
 
 def _tiny_curve(checkpoints):
     (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], checkpoints, eval_episodes=1)
-    spec = _tiny(dict(spec, eval_tasks=["hopper/mismatch-v2"]), checkpoints[-1])   # one eval episode
-    spec["run_key"] = curves.run_key(spec)
-    return spec
+    return _tiny(spec, checkpoints[-1], eval_tasks=["hopper/mismatch-v2"])   # one eval episode
 
 
 def _episodes(out, key):
@@ -185,7 +179,7 @@ def test_a_board_run_with_a_state_dir_continues_from_its_saved_state(tmp_path, m
 
     monkeypatch.setattr(core, "STATE_EVERY", 300)
     (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [700], eval_episodes=1)
-    spec = _tiny(dict(spec, eval_tasks=["hopper/mismatch-v2"], eval_seeds=[10000]), 700)
+    spec = _tiny(spec, 700, eval_tasks=["hopper/mismatch-v2"], eval_seeds=[10000])
     plain = core.execute_run(spec)
     states = tmp_path / "results.sqlite.states"
     real = core.train_residual
