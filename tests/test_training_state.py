@@ -174,6 +174,48 @@ def test_curve_runs_continue_from_their_state_when_interrupted_or_extended(tmp_p
         curves.run_curves([fresh], out, deadline="18:30")
 
 
+def test_a_longer_run_keeps_the_later_evaluations_of_the_checkpoints_it_took_over(tmp_path, monkeypatch):
+    """The ramp and switch episodes a shorter run's shipped policies were evaluated on
+    afterwards move with its checkpoints to the run that extends it -- also where
+    code that did not move them left them under the shorter run's key."""
+    import json
+    import os
+
+    from residual_bench.protocol import curve_evals
+
+    def later(out, key):
+        st, rows = curves.extras(out, key)
+        return st and [e["checkpoint"] for e in st["evaluations"]], {(r["checkpoint"], r["task"]) for r in rows}
+
+    for moved_by in ("take-over", "collect"):
+        out = str(tmp_path / moved_by)
+        short, long = _tiny_curve([300]), _tiny_curve([300, 900])
+        curves.run_curves([short], out, log=lambda m: None)
+        curve_evals.evaluate_more(out, ["eval-ramp"], log=lambda m: None)
+        before = later(out, short["run_key"])
+        assert before[0] == [300] and len(before[1]) == 4          # hopper's four ramp tasks
+        with monkeypatch.context() as m:
+            if moved_by == "collect":   # as code before the move did: the evaluations stay behind
+                m.setattr(curves, "_adopt_extras", lambda *a: None)
+            curves.run_curves([long], out, log=lambda m: None)
+        if moved_by == "collect":
+            assert os.path.exists(f"{out}/evals/{short['run_key']}.json")
+            assert curves.extras(out, long["run_key"]) == (None, [])
+            curves.collect(out)
+        assert sorted(os.listdir(f"{out}/evals")) == [f"{long['run_key']}.csv", f"{long['run_key']}.json"]
+        assert later(out, long["run_key"]) == before
+        ((st, rows),) = curves.live_runs(out)
+        assert {r["run_key"] for r in rows} == {long["run_key"]}
+        assert {(r["checkpoint"], r["task"]) for r in rows} >= before[1]
+        rep = curves.verify_curves(out, sample=1, log=lambda m: None)
+        assert rep["later"]["evaluations"] == 1 and rep["later"]["this_platform"] == 1
+        # evaluating the new checkpoint adds to what was moved; moving again changes nothing
+        curve_evals.evaluate_more(out, ["eval-ramp"], checkpoints=[900], log=lambda m: None)
+        assert later(out, long["run_key"])[0] == [300, 900]
+        assert curves.adopt_left_extras(out) == []
+        assert json.load(open(f"{out}/evals/{long['run_key']}.json"))["run_key"] == long["run_key"]
+
+
 def test_a_board_run_with_a_state_dir_continues_from_its_saved_state(tmp_path, monkeypatch):
     import os
 

@@ -64,6 +64,7 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
         checkpoints = curves.positive_ints("checkpoints", checkpoints)
     if episodes is not None and (isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1):
         raise ValueError(f"episodes must be a positive int (paired episodes per task), got {episodes!r}")
+    curves.adopt_left_extras(out)
     runs = curves.live_runs(out)
     if not runs:
         raise ValueError(f"no curve runs under {out!r} (expected {os.path.join(out, 'runs')}/)")

@@ -21,8 +21,9 @@ checkpoints are part of its key. Files, under ``out`` (default
   hundred MB). An interrupted run continues from it; so does a longer run of
   the same lineage (``core.training_lineage``) whose checkpoints begin with a
   finished run's -- e.g. ``--checkpoints ...,200000,400000`` after
-  ``...,200000``: it takes over that run's checkpoints, files and state (the
-  shorter run's files are removed, its key recorded as ``extended_from``) and
+  ``...,200000``: it takes over that run's checkpoints, files, later evaluations
+  (``evals/``, below) and state (the shorter run's files are removed, its key
+  recorded as ``extended_from``) and
   trains only the new steps, bit for bit as a run never stopped. Without a
   state a run starts from zero;
 * ``curves.csv`` (every paired episode of every run) and ``summary.csv`` (per
@@ -57,7 +58,7 @@ __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "ru
            "default_out", "has_runs", "result_dates", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
            "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
            "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
-           "largest_shared_checkpoint", "builtin_baselines", "own_seeds", "merge_hyperparameters",
+           "largest_shared_checkpoint", "adopt_left_extras", "builtin_baselines", "own_seeds", "merge_hyperparameters",
            "lockstep_groups"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
@@ -400,12 +401,61 @@ def _take_over(out, key, source, status, rows):
             shutil.copyfile(os.path.join(src_pol, f"{cp}.msgpack{ext}"), os.path.join(pol, f"{cp}.msgpack{ext}"))
     write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
     write_json(os.path.join(out, "runs", f"{key}.json"), status)
+    _adopt_extras(out, key, status, source)
     os.replace(_state_path(out, source), _state_path(out, key))
     for ext in (".json", ".csv"):
         path = os.path.join(out, "runs", f"{source}{ext}")
         if os.path.exists(path):
             os.unlink(path)
     shutil.rmtree(src_pol, ignore_errors=True)
+
+
+def _adopt_extras(out, key, status, source):
+    """Give run ``key`` (``status``) the later evaluations (:func:`extras`) of ``source``,
+    the run it took over, at the checkpoints whose shipped policy is the same (its
+    sha256 at that checkpoint equals ``key``'s: the copied file), merged with any
+    ``key`` has of its own; then remove ``source``'s (those of a checkpoint not kept
+    go with them: the longer run trains that checkpoint again). Without this a
+    longer run would drop the ramp and switch episodes of the checkpoints it kept."""
+    src, src_rows = extras(out, source)
+    if src is None:
+        return
+    same = {int(cp) for cp, sha in status.get("policy_sha256", {}).items()
+            if any(int(e["checkpoint"]) == int(cp) and e.get("policy_sha256") == sha for e in src["evaluations"])}
+    mine, my_rows = extras(out, key)
+    mine = mine or {"run_key": key, "evaluations": []}
+    seen = {(int(r["checkpoint"]), r["task"], int(r["eval_seed"])) for r in my_rows}
+    rows = [dict(r, run_key=key) for r in src_rows if int(r["checkpoint"]) in same
+            and (int(r["checkpoint"]), r["task"], int(r["eval_seed"])) not in seen] + my_rows
+    def ident(e):
+        return int(e["checkpoint"]), tuple(e["tasks"]), tuple(e.get("eval_seeds", ())), e.get("policy_sha256")
+
+    have = {ident(e) for e in mine["evaluations"]}   # a move that was cut short and is done again
+    evals = [e for e in src["evaluations"] if int(e["checkpoint"]) in same and ident(e) not in have] \
+        + mine["evaluations"]
+    if evals:
+        js, cs = extra_paths(out, key)
+        write_csv(cs, EPISODE_COLUMNS, rows)   # episodes first: the json names them
+        write_json(js, dict(mine, run_key=key, evaluations=evals))
+    for path in extra_paths(out, source):
+        if os.path.exists(path):
+            os.unlink(path)
+
+
+def adopt_left_extras(out):
+    """Move the later evaluations a longer run's take-over left under the key of the
+    run it extended (``status["resumed"]``'s ``from``; code before 2026-12-18 did not
+    move them) to the longer run: :func:`_adopt_extras`. Returns the keys adopted."""
+    runs_dir = os.path.join(out, "runs")
+    if not os.path.isdir(runs_dir) or not os.path.isdir(os.path.join(out, EXTRA_DIR)):
+        return []
+    adopted = []
+    for key, status in sorted(_live_statuses(out).items()):
+        for source in dict.fromkeys(r.get("from") for r in status.get("resumed", ())):
+            if source and source != key and os.path.exists(extra_paths(out, source)[0]):
+                _adopt_extras(out, key, status, source)
+                adopted.append(source)
+    return adopted
 
 
 class OutOfTime(Exception):
@@ -1164,6 +1214,7 @@ def collect(out):
     runs_dir = os.path.join(out, "runs")
     if not os.path.isdir(runs_dir):
         raise ValueError(f"no curve runs under {out!r} (expected {runs_dir}/)")
+    adopt_left_extras(out)
     statuses = _live_statuses(out)
     rows = []
     for key in sorted(statuses):
