@@ -427,6 +427,7 @@ def _adopt_extras(out, key, status, source):
     seen = {(int(r["checkpoint"]), r["task"], int(r["eval_seed"])) for r in my_rows}
     rows = [dict(r, run_key=key) for r in src_rows if int(r["checkpoint"]) in same
             and (int(r["checkpoint"]), r["task"], int(r["eval_seed"])) not in seen] + my_rows
+
     def ident(e):
         return int(e["checkpoint"]), tuple(e["tasks"]), tuple(e.get("eval_seeds", ())), e.get("policy_sha256")
 
