@@ -56,7 +56,7 @@ from residual_bench.protocol import core, platform
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
            "default_out", "has_runs", "result_dates", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
-           "fixed_suite", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
+           "fixed_suite", "episode_id", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
            "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
            "largest_shared_checkpoint", "adopt_left_extras", "builtin_baselines", "own_seeds", "merge_hyperparameters",
            "lockstep_groups"]
@@ -265,6 +265,11 @@ def extra_paths(out, key):
     return (os.path.join(out, EXTRA_DIR, f"{key}.json"), os.path.join(out, EXTRA_DIR, f"{key}.csv"))
 
 
+def episode_id(row):
+    """``(checkpoint, task, eval seed)``: what tells one of a run's paired episodes from another."""
+    return int(row["checkpoint"]), row["task"], int(row["eval_seed"])
+
+
 def extras(out, key):
     """``(status, rows)`` of run ``key``'s later evaluations (``status["evaluations"]``:
     one entry per checkpoint and task set, with its platform), or ``(None, [])``."""
@@ -424,9 +429,9 @@ def _adopt_extras(out, key, status, source):
             if any(int(e["checkpoint"]) == int(cp) and e.get("policy_sha256") == sha for e in src["evaluations"])}
     mine, my_rows = extras(out, key)
     mine = mine or {"run_key": key, "evaluations": []}
-    seen = {(int(r["checkpoint"]), r["task"], int(r["eval_seed"])) for r in my_rows}
+    seen = {episode_id(r) for r in my_rows}
     rows = [dict(r, run_key=key) for r in src_rows if int(r["checkpoint"]) in same
-            and (int(r["checkpoint"]), r["task"], int(r["eval_seed"])) not in seen] + my_rows
+            and episode_id(r) not in seen] + my_rows
 
     def ident(e):
         return int(e["checkpoint"]), tuple(e["tasks"]), tuple(e.get("eval_seeds", ())), e.get("policy_sha256")
