@@ -176,6 +176,46 @@ def test_ranked_rows_carry_the_gap_to_the_next_rank():
     assert g2.sections["ranked"][0]["gap"] == t["gap"]
 
 
+def test_every_row_of_a_group_with_raw_is_compared_with_raw():
+    """The study's question per row: does it beat raw observations? Asked of the
+    ranked, the listed and the privileged rows; raw's own row and a group without
+    raw have none."""
+    rng = np.random.default_rng(2)
+    raw = rng.normal(0.2, 0.1, (5, 3))
+    better, same = rng.normal(1.0, 0.1, (5, 3)), raw[::-1] + 1e-3    # raw's runs, a hair higher
+    listed, priv = rng.normal(0.9, 0.1, (2, 3)), rng.normal(0.6, 0.1, (5, 3))
+    es = [with_cells(entry("raw", 0, range(5)), raw), with_cells(entry("better", 0, range(5)), better),
+          with_cells(entry("same", 0, range(5)), same), with_cells(entry("few", 0, range(2)), listed),
+          with_cells(entry("oracle", 0, range(5), declared=True), priv)]
+    (g,) = board_groups(es, default_version="v1")
+    assert g.reference == "raw"
+    rows = {r["name"]: r for r in g.rows}
+    assert rows["better"]["vs_ref"] == stats.difference_ci(better, raw).to_dict()
+    assert rows["better"]["vs_ref"]["separated"]
+    assert rows["same"]["vs_ref"]["diff"] == pytest.approx(1e-3) and not rows["same"]["vs_ref"]["separated"]
+    assert rows["few"]["section"] == "few_seeds" and rows["few"]["vs_ref"] == stats.difference_ci(listed, raw).to_dict()
+    assert rows["oracle"]["section"] == "privileged" and rows["oracle"]["vs_ref"]["separated"]
+    assert rows["raw"]["vs_ref"] is None
+    md = to_markdown(layout([g], "entries", []))
+    assert md.count("| vs raw [95% CI] |") == 3                   # ranked, listed, privileged tables
+    (row,) = [ln for ln in md.splitlines() if "better.json" in ln]
+    b = rows["better"]["vs_ref"]
+    assert f"{b['diff']:+.3f} [{b['low']:+.3f}, {b['high']:+.3f}] *" in row
+    assert "vs raw [95% CI]" in to_html(layout([g], "entries", []))
+    parsed = {r["name"]: r for r in parse_board(md)}
+    assert all(r["reference"] == "raw" for r in parsed.values())
+    assert parsed["better"]["vs_ref"]["diff"] == pytest.approx(b["diff"], abs=5e-4)
+    assert parsed["better"]["vs_ref"]["separated"] and not parsed["same"]["vs_ref"]["separated"]
+    assert parsed["raw"]["vs_ref"] is None
+    assert parsed["better"]["per_env"] == {"hopper": rows["better"]["per_env"]["hopper"]}
+    # no raw entry: no reference, no column
+    (g2,) = board_groups(es[1:], default_version="v1")
+    assert g2.reference is None and all(r["vs_ref"] is None for r in g2.rows)
+    md2 = to_markdown(layout([g2], "entries", []))
+    assert "[95% CI] | Harm rate" in md2 and "| vs raw" not in md2
+    assert all(r["reference"] is None and r["vs_ref"] is None for r in parse_board(md2))
+
+
 def test_no_gap_between_entries_over_other_cells():
     rng = np.random.default_rng(1)
     a = with_cells(entry("a", 0, range(5)), rng.normal(1, 0.1, (5, 3)))

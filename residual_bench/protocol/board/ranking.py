@@ -26,6 +26,14 @@ the two ranks are not separated at these seeds.  ``gap`` is None when the two
 headlines are not over the same (env, task) cells, one cell each (e.g. an
 entry that spans two mixtures), or a row has no headline.
 
+A group holding the entry named :data:`REFERENCE_ENTRY` (``raw``: the built-in
+baseline that sees the expert's observation only) records it as the group's
+``reference``, and every other row of every section carries ``vs_ref``: its
+headline IQM minus the reference's, the same interval as ``gap`` (None under
+the same conditions).  That is the study's question per row -- does this
+representation beat raw observations? -- asked of the privileged and the
+listed rows too.
+
 Other sections are ordered the same way, without ranks.  A group whose budget
 is in :data:`PIPELINE_CHECK_BUDGETS` (``smoke``) is a pipeline check, not a
 result: renderers label it with :data:`PIPELINE_CHECK_LABEL`.
@@ -58,6 +66,7 @@ __all__ = [
     "is_pipeline_check",
     "budget_label",
     "rank_gap",
+    "REFERENCE_ENTRY",
 ]
 
 #: An entry needs this many training seeds (in every cell) to be ranked.
@@ -77,6 +86,8 @@ SECTION_TITLES = {
     "privileged": "Privileged references (not ranked)",
 }
 RANKED_TITLE = SECTION_TITLES["ranked"]
+#: The entry every other row of its group is compared with (``vs_ref``).
+REFERENCE_ENTRY = "raw"
 PRIVILEGED_TITLE = SECTION_TITLES["privileged"]
 
 
@@ -127,6 +138,7 @@ def entry_row(data: dict) -> dict:
         "link": data.get("link"),
         "rank": None,
         "gap": None,
+        "vs_ref": None,
     }
 
 
@@ -145,6 +157,8 @@ class BoardGroup:
     scope: str | None = None
     #: built-in baselines with no run in the group (the curve groups), for the text.
     missing: list = dataclasses.field(default_factory=list)
+    #: the name of the entry the rows' ``vs_ref`` compare with, None without one.
+    reference: str | None = None
 
     @property
     def pipeline_check(self) -> bool:
@@ -178,7 +192,8 @@ def _cells_by_task(data: dict):
 def rank_gap(a: dict, b: dict) -> dict | None:
     """Headline IQM of entry ``a`` minus entry ``b``'s with its 95 % interval
     (:meth:`stats.Difference.to_dict`), or None when their headlines are not
-    over the same (env, task) cells (see the module doc)."""
+    over the same (env, task) cells (see the module doc): a row's ``gap`` to
+    the next rank, and its ``vs_ref``."""
     ca, cb = _cells_by_task(a), _cells_by_task(b)
     if ca is None or cb is None or set(ca[0]) != set(cb[0]):
         return None
@@ -228,6 +243,12 @@ def board_groups(entries: list[dict], default_version: str | None = None) -> lis
             r["rank"] = i
         for r, nxt in zip(ranked, ranked[1:]):
             r["gap"] = rank_gap(g.entries[r["name"]], g.entries[nxt["name"]])
+        if REFERENCE_ENTRY in g.entries:
+            g.reference = REFERENCE_ENTRY
+            for s in SECTIONS:
+                for r in g.sections[s]:
+                    if r["name"] != REFERENCE_ENTRY:
+                        r["vs_ref"] = rank_gap(g.entries[r["name"]], g.entries[REFERENCE_ENTRY])
 
     def group_key(g):
         v, b = g.benchmark_version, g.budget

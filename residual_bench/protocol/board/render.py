@@ -23,7 +23,9 @@ Columns: rank, entry (linked to its JSON file, ``provisional`` badge with
 fewer than 5 seeds), budget (``smoke (pipeline check, not a result)``), kind,
 runs, seeds, headline IQM of the normalized diff with its 95 % interval, in
 ranked tables the gap to the next rank with its interval (``ranking.rank_gap``;
-``*`` when it excludes 0), harm rate, mean diff per env and per regime (return points), date.
+``*`` when it excludes 0), in every table of a group with a reference entry the
+difference to it (``vs raw``, the same format; "—" on the reference's own row),
+harm rate, mean diff per env and per regime (return points), date.
 
 The output depends only on the entries (no render timestamp), so re-rendering
 unchanged entries changes no text file.  Every file is written atomically.
@@ -93,13 +95,18 @@ def _fmt_gap(g) -> str:
     return f"{g['diff']:+.3f} [{g['low']:+.3f}, {g['high']:+.3f}]" + (" *" if g["separated"] else "")
 
 
-def _columns(envs, ranked: bool) -> list[str]:
+def _vs_ref_column(reference: str) -> str:
+    return f"vs {reference} [95% CI]"
+
+
+def _columns(envs, ranked: bool, reference: str | None = None) -> list[str]:
     cols = (["Rank"] if ranked else []) + ["Entry", "Budget", "Kind", "Runs", "Seeds",
-                                            _HEADLINE] + ([_GAP] if ranked else []) + ["Harm rate"]
+                                            _HEADLINE] + ([_GAP] if ranked else [])
+    cols += ([_vs_ref_column(reference)] if reference else []) + ["Harm rate"]
     return cols + list(envs) + list(REGIMES) + ["Date"]
 
 
-def _cells(r, envs, ranked: bool, entries_link: str) -> list[list]:
+def _cells(r, envs, ranked: bool, entries_link: str, reference: str | None = None) -> list[list]:
     """One table row as span lists, in :func:`_columns` order."""
     entry = [("link", r["name"], r.get("link") or f"{entries_link}/{r['name']}.json")]
     if r["provisional"]:
@@ -110,16 +117,18 @@ def _cells(r, envs, ranked: bool, entries_link: str) -> list[list]:
          _HEADLINE: _fmt_headline(r), _GAP: _fmt_gap(r.get("gap")),
          "Harm rate": _DASH if r["harm_rate"] is None else f"{100 * r['harm_rate']:.1f}%",
          "Date": r["date"]}
+    if reference:
+        c[_vs_ref_column(reference)] = _fmt_gap(r.get("vs_ref"))
     for env in envs:
         c[env] = _fmt(r["per_env"].get(env), "+.1f")
     for reg in REGIMES:
         c[reg] = _fmt(r["per_regime"].get(reg), "+.1f")
-    return [c[k] if isinstance(c[k], list) else [c[k]] for k in _columns(envs, ranked)]
+    return [c[k] if isinstance(c[k], list) else [c[k]] for k in _columns(envs, ranked, reference)]
 
 
-def _table(rows, envs, ranked: bool, entries_link: str):
-    return ("table", _columns(envs, ranked),
-            [_cells(r, envs, ranked, entries_link) for r in rows])
+def _table(rows, envs, ranked: bool, entries_link: str, reference: str | None = None):
+    return ("table", _columns(envs, ranked, reference),
+            [_cells(r, envs, ranked, entries_link, reference) for r in rows])
 
 
 def group_heading(g: BoardGroup) -> str:
@@ -163,7 +172,10 @@ def _intro() -> list:
         "the IQM minus the next rank's, with a stratified-bootstrap 95% interval (both "
         "entries' runs resampled independently within each task); ", ("code", "*"),
         " marks an interval that excludes 0. Without it the two ranks are not separated at "
-        "these seeds: read them as tied."], None),
+        "these seeds: read them as tied. ", ("b", "vs raw"), ": in the tables of a section that "
+        "holds the ", ("code", "raw"), " baseline (the expert's observation only), the IQM "
+        "minus raw's with the same interval: whether the row's representation beats raw "
+        "observations at these seeds (", ("code", "*"), ": it is separated from raw)."], None),
         ("p", [
             "Entries are ranked only against entries of the same benchmark version and "
             f"budget: one section per (version, budget). Entries with fewer than "
@@ -196,7 +208,7 @@ def layout(groups: list[BoardGroup], entries_link: str, plot_names: list[str]) -
                                      "hidden actuator state); shown for reference only."],
                                None))
             if rows:
-                blocks.append(_table(rows, envs, s == "ranked", entries_link))
+                blocks.append(_table(rows, envs, s == "ranked", entries_link, g.reference))
             else:
                 blocks.append(("p", ["None yet: every entry of this version and budget is "
                                      "listed below, not ranked."], None))
@@ -344,11 +356,22 @@ _HEAD_RE = re.compile(r"^(?P<iqm>-?\d+(?:\.\d+)?)\s*\[(?:(?P<lo>-?\d+(?:\.\d+)?)
 _SECTION_OF_TITLE = {t: s for s, t in SECTION_TITLES.items()}
 _GAP_RE = re.compile(r"^(?P<d>[-+]\d+(?:\.\d+)?)\s*\[(?:(?P<lo>[-+]\d+(?:\.\d+)?),\s*"
                      r"(?P<hi>[-+]\d+(?:\.\d+)?)|n/a)\](?P<sep> \*)?$")
+_VS_REF_RE = re.compile(r"^vs (?P<ref>.+) \[95% CI\]$")
 _FIXED = {"Rank", "Entry", "Budget", "Kind", "Runs", "Seeds", _HEADLINE, _GAP, "Harm rate", "Date"}
 
 
 def _num(cell: str):
     return None if cell == _DASH else float(cell)
+
+
+def _parse_gap(cell: str, what: str):
+    if cell == _DASH:
+        return None
+    gm = _GAP_RE.match(cell)
+    if gm is None:
+        raise ValueError(f"cannot parse {what} cell {cell!r}")
+    return {"diff": float(gm["d"]), "low": None if gm["lo"] is None else float(gm["lo"]),
+            "high": None if gm["hi"] is None else float(gm["hi"]), "separated": gm["sep"] is not None}
 
 
 def _parse_row(cols, cells, version: str, budget: str, section: str) -> dict:
@@ -379,18 +402,15 @@ def _parse_row(cols, cells, version: str, budget: str, section: str) -> dict:
         row["iqm"] = float(hm["iqm"])
         row["ci_low"] = None if hm["lo"] is None else float(hm["lo"])
         row["ci_high"] = None if hm["hi"] is None else float(hm["hi"])
-    row["gap"] = None
-    if c.get(_GAP, _DASH) != _DASH:
-        gm = _GAP_RE.match(c[_GAP])
-        if gm is None:
-            raise ValueError(f"cannot parse vs-next cell {c[_GAP]!r}")
-        row["gap"] = {"diff": float(gm["d"]), "low": None if gm["lo"] is None else float(gm["lo"]),
-                      "high": None if gm["hi"] is None else float(gm["hi"]),
-                      "separated": gm["sep"] is not None}
+    row["gap"] = _parse_gap(c.get(_GAP, _DASH), "vs-next")
+    ref_cols = [k for k in cols if k != _GAP and _VS_REF_RE.match(k)]
+    row["reference"] = _VS_REF_RE.match(ref_cols[0])["ref"] if ref_cols else None
+    row["vs_ref"] = _parse_gap(c[ref_cols[0]], ref_cols[0]) if ref_cols else None
     hr = c["Harm rate"]
     row["harm_rate"] = None if hr == _DASH else float(hr.rstrip("%")) / 100
     row["per_regime"] = {k: _num(c[k]) for k in cols if k in REGIMES}
-    row["per_env"] = {k: _num(c[k]) for k in cols if k not in _FIXED and k not in REGIMES}
+    row["per_env"] = {k: _num(c[k]) for k in cols
+                      if k not in _FIXED and k not in REGIMES and k not in ref_cols}
     return row
 
 
@@ -398,8 +418,9 @@ def parse_board(readme_text: str) -> list[dict]:
     """Parse the tables of a rendered ``README.md`` back into row dicts, in
     display order.  Each row has ``benchmark_version``, ``budget``,
     ``pipeline_check``, ``section`` (see :data:`ranking.SECTIONS`), ``rank``
-    (None unless ranked), ``privileged`` and the displayed (rounded) numbers;
-    harm rate as a fraction."""
+    (None unless ranked), ``privileged``, ``reference`` (the ``vs`` column's
+    entry, None without one) and the displayed (rounded) numbers (``gap``,
+    ``vs_ref``); harm rate as a fraction."""
     rows, group, section, cols = [], None, None, None
     for line in readme_text.splitlines():
         line = line.strip()
