@@ -216,6 +216,59 @@ def test_a_longer_run_keeps_the_later_evaluations_of_the_checkpoints_it_took_ove
         assert json.load(open(f"{out}/evals/{long['run_key']}.json"))["run_key"] == long["run_key"]
 
 
+def test_a_run_trained_again_drops_the_later_evaluations_of_a_policy_it_no_longer_ships(tmp_path):
+    """A run whose state is gone trains again from zero; where a checkpoint comes out
+    different (another machine, other code), the ramp and switch episodes of the old
+    policy are never pooled with the new one's, and curves-eval evaluates the new
+    policy on those tasks again."""
+    import json
+    import os
+
+    from residual_bench.protocol import curve_evals
+    from residual_bench.protocol.verify import VerificationError
+
+    out, quiet = str(tmp_path), (lambda m: None)
+    run = _tiny_curve([300])
+    key, js = run["run_key"], f"{tmp_path}/evals/{run['run_key']}.json"
+    curves.run_curves([run], out, log=quiet)
+    curve_evals.evaluate_more(out, ["eval-ramp"], log=quiet)
+
+    def ramp(rows):
+        return sorted((r["task"], r["diff"]) for r in rows if "ramp" in r["task"])
+
+    ((st, rows),) = curves.live_runs(out)
+    made = ramp(rows)
+    assert len(made) == 4                                     # hopper's four ramp tasks
+    ev = json.load(open(js))
+    old_policy = dict(ev, evaluations=[dict(e, policy_sha256="0" * 64) for e in ev["evaluations"]])
+    later_cp = dict(ev["evaluations"][0], checkpoint=900)    # of a checkpoint the run has not made (again)
+
+    # the evaluations name a policy the run does not ship at 300: read, pooled and dated without them
+    curves.write_json(js, old_policy)
+    ((st, rows),) = curves.live_runs(out)
+    assert ramp(rows) == [] and curves.current_extras(out, key, st)[2] == 1
+    curves.collect(out)
+    assert ramp(curves._read_csv(f"{out}/curves.csv")) == []
+    with pytest.raises(VerificationError, match=f"curve run {key} @ 300: its later evaluation"):
+        curves.verify_curves(out, sample=1, log=quiet)
+    # curves-eval drops them and evaluates the shipped policy on those tasks again
+    assert curve_evals.evaluate_more(out, ["eval-ramp"], log=quiet)["episodes"] == 4
+    assert [e["policy_sha256"] for e in json.load(open(js))["evaluations"]] == [st["policy_sha256"]["300"]]
+    assert ramp(curves.live_runs(out)[0][1]) == made
+
+    # training again from zero drops them as the checkpoint is made; one at a checkpoint
+    # not made again stays in the file, counted nowhere and not verified
+    curves.write_json(js, dict(old_policy, evaluations=old_policy["evaluations"] + [later_cp]))
+    curves.run_curve(run, out, log=quiet)
+    assert [e["checkpoint"] for e in json.load(open(js))["evaluations"]] == [900]
+    ((st, rows),) = curves.live_runs(out)
+    assert ramp(rows) == [] and curves.current_extras(out, key, st)[2] == 1
+    assert curves.verify_curves(out, sample=1, log=quiet)["later"]["evaluations"] == 0
+    assert curve_evals.evaluate_more(out, ["eval-ramp"], log=quiet)["episodes"] == 4
+    assert ramp(curves.live_runs(out)[0][1]) == made
+    assert os.path.exists(js)
+
+
 def test_a_board_run_with_a_state_dir_continues_from_its_saved_state(tmp_path, monkeypatch):
     import os
 

@@ -83,6 +83,7 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
         if episodes is not None:
             base = benchmark.protocol(spec["benchmark_version"]).eval_seed_base
             seeds = [base + i for i in range(episodes)]
+        curves.drop_stale_extras(out, key, status, done, log)   # an old policy's episodes: evaluate again
         seen = {curves.episode_id(r) for r in rows}
         row = rspec = factory = None
         ext, ext_rows = curves.extras(out, key)

@@ -281,12 +281,61 @@ def extras(out, key):
     return status, (_read_csv(cs) if os.path.exists(cs) else [])
 
 
+def current_extras(out, key, status):
+    """``(status, rows, stale)``: run ``key``'s later evaluations (:func:`extras`) of the
+    policies it ships now -- those whose ``policy_sha256`` is the run's (``status``) at
+    their checkpoint -- and their episodes; ``stale`` counts the evaluations left out
+    (of a policy the run no longer ships: it was trained again from zero, on another
+    machine or by other code, and that checkpoint came out different; or of a checkpoint
+    it has not reached again). ``(None, [], 0)`` without later evaluations."""
+    ext, rows = extras(out, key)
+    if ext is None:
+        return None, [], 0
+    ships = status.get("policy_sha256", {})
+    cur = [e for e in ext["evaluations"] if e.get("policy_sha256") == ships.get(str(int(e["checkpoint"])))]
+    seeds = status["spec"]["eval_seeds"]
+    covered = {(int(e["checkpoint"]), t, int(x)) for e in cur for t in e["tasks"] for x in e.get("eval_seeds", seeds)}
+    return dict(ext, evaluations=cur), [r for r in rows if episode_id(r) in covered], len(ext["evaluations"]) - len(cur)
+
+
+def drop_stale_extras(out, key, status, checkpoints, log=print):
+    """Remove from run ``key``'s later evaluations those at ``checkpoints`` whose policy
+    is not the one the run (``status``) now ships there, with their episodes (see
+    :func:`current_extras`); called when a checkpoint is made, so that a run trained
+    again from zero neither keeps the episodes of its old policy nor lets
+    ``curves-eval`` skip the tasks they covered. Returns how many were removed."""
+    ext, rows = extras(out, key)
+    if ext is None:
+        return 0
+    cps = {int(c) for c in checkpoints}
+    _, cur_rows, _ = current_extras(out, key, status)
+    ships = status.get("policy_sha256", {})
+    gone = [e for e in ext["evaluations"] if int(e["checkpoint"]) in cps
+            and e.get("policy_sha256") != ships.get(str(int(e["checkpoint"])))]
+    if not gone:
+        return 0
+    keep = [e for e in ext["evaluations"] if all(e is not g for g in gone)]
+    ok = {episode_id(r) for r in cur_rows}
+    keep_rows = [r for r in rows if int(r["checkpoint"]) not in cps or episode_id(r) in ok]
+    js, cs = extra_paths(out, key)
+    if keep:
+        write_csv(cs, EPISODE_COLUMNS, keep_rows)
+        write_json(js, dict(ext, evaluations=keep))
+    else:
+        for path in (js, cs):
+            if os.path.exists(path):
+                os.unlink(path)
+    log(f"[curves] run {key}: removed {len(gone)} later evaluation(s) of a policy it no longer ships at "
+        f"{sorted({int(e['checkpoint']) for e in gone})} ({len(rows) - len(keep_rows)} episodes)")
+    return len(gone)
+
+
 def result_dates(out, key, status):
     """``{checkpoint: ISO date}``: the latest date run ``key`` (``status``) recorded episodes at
     each checkpoint, while training (``status["dates"]``) or in a later evaluation
     (:func:`extras`); checkpoints made before runs recorded dates are absent."""
     dates = {int(cp): d for cp, d in status.get("dates", {}).items()}
-    ext, _ = extras(out, key)
+    ext, _, _ = current_extras(out, key, status)
     for ev in (ext or {}).get("evaluations", ()):
         if ev.get("date"):
             cp = int(ev["checkpoint"])
@@ -294,11 +343,11 @@ def result_dates(out, key, status):
     return dates
 
 
-def _episodes(out, key):
+def _episodes(out, key, status):
     """Run ``key``'s paired episodes: those of its training-time evaluations, then
-    those of its later ones (:func:`extras`)."""
+    those of its later ones of the policies it ships (:func:`current_extras`)."""
     path = os.path.join(out, "runs", f"{key}.csv")
-    return (_read_csv(path) if os.path.exists(path) else []) + extras(out, key)[1]
+    return (_read_csv(path) if os.path.exists(path) else []) + current_extras(out, key, status)[1]
 
 
 def live_runs(out):
@@ -307,7 +356,7 @@ def live_runs(out):
     evaluations (:func:`extras`) included; ``[]`` where ``out`` has no runs."""
     if not has_runs(out):
         return []
-    return [(st, _episodes(out, key)) for key, st in sorted(_live_statuses(out).items())]
+    return [(st, _episodes(out, key, st)) for key, st in sorted(_live_statuses(out).items())]
 
 
 def _status(out, key):
@@ -565,6 +614,7 @@ def run_curve(spec, out, log=print, deadline=None):
         status["privileged_used"] = status["privileged_used"] or any(bool(e.privileged_used) for e in rep_envs)
         write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
         write_json(os.path.join(out, "runs", f"{key}.json"), status)
+        drop_stale_extras(out, key, status, [cp], log)
         d = np.array([float(r["diff"]) for r in rows if r["checkpoint"] == cp])
         sd = d.std(ddof=1) if d.size > 1 else float("nan")
         log(f"[curves] {label} @ {cp} ({steps} steps): diff {d.mean():+.1f} ± {sd:.1f} "
@@ -881,6 +931,8 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None,
             cp = int(ev["checkpoint"])
             if checkpoints is not None and cp not in checkpoints:
                 continue
+            if str(cp) not in status["policy_sha256"]:
+                continue        # of a checkpoint the run has not made again: none of its results
             if cp not in policies or ev.get("policy_sha256") != status["policy_sha256"].get(str(cp)):
                 raise V.VerificationError(f"curve run {key} @ {cp}: its later evaluation on {ev['tasks']} names "
                                           f"policy {ev.get('policy_sha256')}, the run's is "
@@ -1224,7 +1276,7 @@ def collect(out):
     statuses = _live_statuses(out)
     rows = []
     for key in sorted(statuses):
-        rows += _episodes(out, key)        # later evaluations' tasks reach the per-task tables only
+        rows += _episodes(out, key, statuses[key])   # later evaluations' tasks reach the per-task tables only
     # one folder, one recipe: runs of one representation under other hyperparameters are never pooled
     hps = {}
     for key, st in statuses.items():
