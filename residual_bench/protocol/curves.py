@@ -291,6 +291,10 @@ def current_extras(out, key, status):
     ext, rows = extras(out, key)
     if ext is None:
         return None, [], 0
+    return _current(ext, rows, status)
+
+
+def _current(ext, rows, status):
     ships = status.get("policy_sha256", {})
     cur = [e for e in ext["evaluations"] if e.get("policy_sha256") == ships.get(str(int(e["checkpoint"])))]
     seeds = status["spec"]["eval_seeds"]
@@ -308,13 +312,11 @@ def drop_stale_extras(out, key, status, checkpoints, log=print):
     if ext is None:
         return 0
     cps = {int(c) for c in checkpoints}
-    _, cur_rows, _ = current_extras(out, key, status)
-    ships = status.get("policy_sha256", {})
-    gone = [e for e in ext["evaluations"] if int(e["checkpoint"]) in cps
-            and e.get("policy_sha256") != ships.get(str(int(e["checkpoint"])))]
+    cur, cur_rows, _ = _current(ext, rows, status)
+    gone = [e for e in ext["evaluations"] if int(e["checkpoint"]) in cps and e not in cur["evaluations"]]
     if not gone:
         return 0
-    keep = [e for e in ext["evaluations"] if all(e is not g for g in gone)]
+    keep = [e for e in ext["evaluations"] if e not in gone]
     ok = {episode_id(r) for r in cur_rows}
     keep_rows = [r for r in rows if int(r["checkpoint"]) not in cps or episode_id(r) in ok]
     js, cs = extra_paths(out, key)
