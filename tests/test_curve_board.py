@@ -65,7 +65,7 @@ def test_entries_are_the_aggregates_of_the_runs_at_the_checkpoint(curves_dir):
     assert at50 == {("hopper", "raw"), ("hopper", "action_rg"), ("hopper", "moments")}
 
 
-def test_an_entry_is_dated_by_the_latest_episodes_its_runs_recorded_there(curves_dir):
+def test_an_entry_is_dated_by_the_latest_episodes_its_runs_recorded_there(curves_dir, policy_sha):
     import json
 
     def dated():
@@ -81,8 +81,12 @@ def test_an_entry_is_dated_by_the_latest_episodes_its_runs_recorded_there(curves
     # a later evaluation at the checkpoint dates it too (and one at another checkpoint does not)
     (curves_dir / "evals").mkdir()
     (curves_dir / "evals" / "raw2.json").write_text(json.dumps({"run_key": "raw2", "evaluations": [
-        {"checkpoint": 100000, "tasks": ["hopper/ramp-delay-v2"], "date": "2026-12-09"},
-        {"checkpoint": 50000, "tasks": ["hopper/ramp-delay-v2"], "date": "2026-12-20"}]}))
+        {"checkpoint": 100000, "tasks": ["hopper/ramp-delay-v2"], "date": "2026-12-09",
+         "policy_sha256": policy_sha("raw2", 100000)},
+        {"checkpoint": 50000, "tasks": ["hopper/ramp-delay-v2"], "date": "2026-12-20",
+         "policy_sha256": policy_sha("raw2", 50000)},
+        {"checkpoint": 100000, "tasks": ["hopper/ramp-delay-v2"], "date": "2026-12-30",
+         "policy_sha256": "0" * 64}]}))                # of a policy raw2 does not ship: no date
     assert dated()[("hopper", "raw")] == "2026-12-09"
     cp = 50000
     assert dated()[("hopper", "raw")] == "2026-12-20"

@@ -207,7 +207,7 @@ def test_the_cli_writes_curve_rows_into_reproduction_md(curves_board, write_curv
     assert "| 2 | curve, 50000 steps | yes |" in md and "3 of 13 rows measured." in md   # + phase_action_rg keep=12 (board)
 
 
-def test_episodes_of_a_later_evaluation_count_for_a_row(tmp_path, write_curve_run):
+def test_episodes_of_a_later_evaluation_count_for_a_row(tmp_path, write_curve_run, policy_sha):
     """A curve run evaluated later on the row's task (``curves-eval``: ``evals/<key>.*``) counts."""
     runs = tmp_path / "curves" / "v2" / "runs"
     runs.mkdir(parents=True)
@@ -217,7 +217,8 @@ def test_episodes_of_a_later_evaluation_count_for_a_row(tmp_path, write_curve_ru
         key = f"e{seed}"
         write_curve_run(runs, key, "phase_rg", seed, {100: [0.0]}, tasks=("hopper/clean-v2",))
         (evals / f"{key}.json").write_text(json.dumps({"run_key": key, "evaluations": [
-            {"checkpoint": 100, "tasks": ["hopper/ramp-mismatch-v2"]}]}))
+            {"checkpoint": 100, "tasks": ["hopper/ramp-mismatch-v2"], "eval_seeds": [10000],
+             "policy_sha256": policy_sha(key, 100)}]}))
         (evals / f"{key}.csv").write_text(
             "benchmark_version,env,mixture,representation,seed,checkpoint,steps,task,eval_seed,"
             "return_residual,return_expert,diff,run_key\n"

@@ -297,7 +297,7 @@ def current_extras(out, key, status):
 def _current(ext, rows, status):
     ships = status.get("policy_sha256", {})
     cur = [e for e in ext["evaluations"] if e.get("policy_sha256") == ships.get(str(int(e["checkpoint"])))]
-    seeds = status["spec"]["eval_seeds"]
+    seeds = status["spec"].get("eval_seeds", ())
     covered = {(int(e["checkpoint"]), t, int(x)) for e in cur for t in e["tasks"] for x in e.get("eval_seeds", seeds)}
     return dict(ext, evaluations=cur), [r for r in rows if episode_id(r) in covered], len(ext["evaluations"]) - len(cur)
 
