@@ -334,8 +334,9 @@ def drop_stale_extras(out, key, status, checkpoints, log=print):
 
 def result_dates(out, key, status):
     """``{checkpoint: ISO date}``: the latest date run ``key`` (``status``) recorded episodes at
-    each checkpoint, while training (``status["dates"]``) or in a later evaluation
-    (:func:`extras`); checkpoints made before runs recorded dates are absent."""
+    each checkpoint, while training (``status["dates"]``) or in a later evaluation of the
+    policy it ships there (:func:`current_extras`); checkpoints made before runs recorded
+    dates are absent."""
     dates = {int(cp): d for cp, d in status.get("dates", {}).items()}
     ext, _, _ = current_extras(out, key, status)
     for ev in (ext or {}).get("evaluations", ()):
@@ -355,7 +356,8 @@ def _episodes(out, key, status):
 def live_runs(out):
     """``[(status, episode rows)]`` of the runs under ``out`` that count (one per
     training lineage, as :func:`collect` pools them), the rows of their later
-    evaluations (:func:`extras`) included; ``[]`` where ``out`` has no runs."""
+    evaluations of the policies they ship (:func:`current_extras`) included; ``[]``
+    where ``out`` has no runs."""
     if not has_runs(out):
         return []
     return [(st, _episodes(out, key, st)) for key, st in sorted(_live_statuses(out).items())]
