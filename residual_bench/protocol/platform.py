@@ -12,6 +12,14 @@ So results record the platform (:func:`signature`) and verification compares
 it (:func:`difference`): exact where it is the same, and where it differs the
 re-run returns are reported, not failed -- the hashes and identities are still
 checked everywhere.
+
+The CPU is named by its model name *and* its identity (``cpu_id``: vendor, family,
+model, stepping and the vector extensions the numeric libraries dispatch on).
+A virtualised CPU's model name can be as vague as "AMD EPYC": measured on
+2026-12-20, two such machines (one of them family 25 model 17, with AVX-512) gave
+the hopper expert 3199.48 and 3199.44 on clean seed 0 and an ant curve episode
+-173.6 and -81.4 under one model name. A result recorded without ``cpu_id``
+(before 2026-12-20) counts as made elsewhere everywhere.
 """
 
 from __future__ import annotations
@@ -26,6 +34,11 @@ __all__ = ["PACKAGES", "signature", "difference", "key"]
 
 #: the packages whose version can change a trajectory's floating-point values
 PACKAGES = ("mujoco", "dm-control", "numpy", "jax", "jaxlib", "flax", "optax")
+#: /proc/cpuinfo flags naming the vector units a numeric library may dispatch on
+ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512dq", "avx512bw", "avx512vl",
+             "avx512_vnni", "avx512_bf16", "amx_tile")
+#: what :func:`difference` compares besides the packages
+FIELDS = ("python", "machine", "cpu", "cpu_id")
 
 
 def _cpu():
@@ -39,6 +52,27 @@ def _cpu():
     return _platform.processor() or "unknown"
 
 
+def _cpu_id():
+    """``"<vendor> family F model M stepping S; <ISA flags>"`` of the first CPU, or
+    "unknown" where /proc/cpuinfo cannot be read."""
+    fields = {}
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if not line.strip():
+                    break                                  # the first processor's block
+                k, _, v = line.partition(":")
+                fields[k.strip()] = v.strip()
+    except OSError:
+        return "unknown"
+    if not fields:
+        return "unknown"
+    flags = set(fields.get("flags", "").split())
+    return (f"{fields.get('vendor_id', '?')} family {fields.get('cpu family', '?')} model "
+            f"{fields.get('model', '?')} stepping {fields.get('stepping', '?')}; "
+            + " ".join(f for f in ISA_FLAGS if f in flags))
+
+
 def _version(package):
     try:
         return importlib.metadata.version(package)
@@ -49,12 +83,12 @@ def _version(package):
 @functools.lru_cache(maxsize=1)
 def _signature():
     return {"python": _platform.python_version(), "machine": _platform.machine(), "cpu": _cpu(),
-            "packages": {p: _version(p) for p in PACKAGES}}
+            "cpu_id": _cpu_id(), "packages": {p: _version(p) for p in PACKAGES}}
 
 
 def signature() -> dict:
-    """This process's platform: Python, machine, CPU model and the versions of
-    :data:`PACKAGES` (a fresh dict)."""
+    """This process's platform: Python, machine, CPU model name and identity
+    (:func:`_cpu_id`) and the versions of :data:`PACKAGES` (a fresh dict)."""
     s = _signature()
     return {**s, "packages": dict(s["packages"])}
 
@@ -74,8 +108,10 @@ def difference(stored, here=None) -> str | None:
     if not stored:
         return "platform not recorded"
     parts = []
-    for k in ("python", "machine", "cpu"):
-        if stored.get(k) != here.get(k):
+    for k in FIELDS:
+        if k not in stored:
+            parts.append(f"{k} not recorded")
+        elif stored.get(k) != here.get(k):
             parts.append(f"{k} {stored.get(k)!r} stored, {here.get(k)!r} here")
     sp, hp = stored.get("packages") or {}, here.get("packages") or {}
     for p in sorted(set(sp) | set(hp)):
