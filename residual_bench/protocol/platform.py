@@ -41,20 +41,8 @@ ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512dq", "avx
 FIELDS = ("python", "machine", "cpu", "cpu_id")
 
 
-def _cpu():
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return _platform.processor() or "unknown"
-
-
-def _cpu_id():
-    """``"<vendor> family F model M stepping S; <ISA flags>"`` of the first CPU, or
-    "unknown" where /proc/cpuinfo cannot be read."""
+def _cpuinfo():
+    """The first processor's fields in /proc/cpuinfo (``{}`` where it cannot be read)."""
     fields = {}
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
@@ -64,7 +52,17 @@ def _cpu_id():
                 k, _, v = line.partition(":")
                 fields[k.strip()] = v.strip()
     except OSError:
-        return "unknown"
+        pass
+    return fields
+
+
+def _cpu(fields):
+    return fields.get("model name") or _platform.processor() or "unknown"
+
+
+def _cpu_id(fields):
+    """``"<vendor> family F model M stepping S; <ISA flags>"`` of the first CPU, or
+    "unknown" where /proc/cpuinfo cannot be read."""
     if not fields:
         return "unknown"
     flags = set(fields.get("flags", "").split())
@@ -82,8 +80,9 @@ def _version(package):
 
 @functools.lru_cache(maxsize=1)
 def _signature():
-    return {"python": _platform.python_version(), "machine": _platform.machine(), "cpu": _cpu(),
-            "cpu_id": _cpu_id(), "packages": {p: _version(p) for p in PACKAGES}}
+    cpu = _cpuinfo()
+    return {"python": _platform.python_version(), "machine": _platform.machine(), "cpu": _cpu(cpu),
+            "cpu_id": _cpu_id(cpu), "packages": {p: _version(p) for p in PACKAGES}}
 
 
 def signature() -> dict:
