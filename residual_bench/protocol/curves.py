@@ -478,20 +478,17 @@ def _adopt_extras(out, key, status, source):
     src, src_rows = extras(out, source)
     if src is None:
         return
-    same = {int(cp) for cp, sha in status.get("policy_sha256", {}).items()
-            if any(int(e["checkpoint"]) == int(cp) and e.get("policy_sha256") == sha for e in src["evaluations"])}
+    src, src_rows, _ = _current(src, src_rows, status)     # of the policies key ships: the copied files
     mine, my_rows = extras(out, key)
     mine = mine or {"run_key": key, "evaluations": []}
     seen = {episode_id(r) for r in my_rows}
-    rows = [dict(r, run_key=key) for r in src_rows if int(r["checkpoint"]) in same
-            and episode_id(r) not in seen] + my_rows
+    rows = [dict(r, run_key=key) for r in src_rows if episode_id(r) not in seen] + my_rows
 
     def ident(e):
         return int(e["checkpoint"]), tuple(e["tasks"]), tuple(e.get("eval_seeds", ())), e.get("policy_sha256")
 
     have = {ident(e) for e in mine["evaluations"]}   # a move that was cut short and is done again
-    evals = [e for e in src["evaluations"] if int(e["checkpoint"]) in same and ident(e) not in have] \
-        + mine["evaluations"]
+    evals = [e for e in src["evaluations"] if ident(e) not in have] + mine["evaluations"]
     if evals:
         js, cs = extra_paths(out, key)
         write_csv(cs, EPISODE_COLUMNS, rows)   # episodes first: the json names them

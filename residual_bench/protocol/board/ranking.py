@@ -86,9 +86,9 @@ SECTION_TITLES = {
     "privileged": "Privileged references (not ranked)",
 }
 RANKED_TITLE = SECTION_TITLES["ranked"]
+PRIVILEGED_TITLE = SECTION_TITLES["privileged"]
 #: The entry every other row of its group is compared with (``vs_ref``).
 REFERENCE_ENTRY = "raw"
-PRIVILEGED_TITLE = SECTION_TITLES["privileged"]
 
 
 def is_pipeline_check(budget: str) -> bool:
