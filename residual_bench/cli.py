@@ -425,7 +425,8 @@ def build_parser():
                     help="learning-curve folder shown first, per env (default <out>/curves/<version> if it exists)")
     bd.add_argument("--curve-checkpoints", default=None,
                     help="comma-separated training steps of the curve runs to show (default: the standard "
-                         "budget's, 100000)")
+                         "budget's, 100000, then each larger one where an env ranks at least two entries "
+                         "on the tasks of its 100000-step table)")
     bd.set_defaults(func=_cmd_board)
     return p
 

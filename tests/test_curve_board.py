@@ -180,3 +180,48 @@ def test_verify_takes_a_curve_row_by_env_and_name(tmp_path, curves_dir, monkeypa
     err = capsys.readouterr().err
     assert err.startswith("residual-bench: error: unknown learning-curve row 'hopper/nope'")
     assert "Traceback" not in err
+
+
+def test_the_default_board_adds_a_longer_budget_where_an_env_ranks_two_entries_on_its_tasks(
+        tmp_path, write_curve_run):
+    out = tmp_path / "leaderboard" / "curves" / "v2"
+    runs = out / "runs"
+    runs.mkdir(parents=True)
+    walker = ("walker2d/clean-v2", "walker2d/mismatch-v2")
+    for seed in range(3):
+        # hopper: raw and action_rg trained on to 200k (ranked there on both tasks), raw alone to 400k
+        write_curve_run(runs, f"raw{seed}", "raw", seed, {100000: [10.0], 200000: [50.0 + seed], 400000: [60.0]},
+                        tasks=TASKS)
+        write_curve_run(runs, f"arg{seed}", "action_rg", seed, {100000: [200.0 + seed], 200000: [300.0 + seed]},
+                        tasks=TASKS)
+        write_curve_run(runs, f"orc{seed}", "oracle", seed, {100000: [500.0], 200000: [600.0]}, tasks=TASKS,
+                        privileged_used=True)
+        # walker2d: two ranked at 200k too, but on the fixed suite's task only: not comparable with 100k's table
+        for key, rep in ((f"wr{seed}", "raw"), (f"wa{seed}", "action_rg")):
+            write_curve_run(runs, key, rep, seed, {100000: [-50.0 - seed], 200000: [-20.0 - seed]}, env="walker2d",
+                            tasks=walker)
+            csv = runs / f"{key}.csv"
+            csv.write_text("".join(line for line in csv.read_text().splitlines(keepends=True)
+                                   if not (",200000,200000,walker2d/mismatch-v2," in line)))
+    titles = [g.title for g in curve_groups(out, version="v2")]
+    assert titles == ["v2 · budget curve-100000 · hopper", "v2 · budget curve-100000 · walker2d",
+                      "v2 · budget curve-200000 · hopper"]
+    # a named list shows what it names: the standard budget's first, then by steps
+    assert [g.title for g in curve_groups(out, [400000, 200000, 100000], version="v2")] == [
+        "v2 · budget curve-100000 · hopper", "v2 · budget curve-100000 · walker2d",
+        "v2 · budget curve-200000 · hopper", "v2 · budget curve-200000 · walker2d",
+        "v2 · budget curve-400000 · hopper"]
+    at200 = curve_groups(out, version="v2")[-1]
+    assert [r["name"] for r in at200.sections["ranked"]] == ["action_rg", "raw"]
+    assert [r["name"] for r in at200.sections["privileged"]] == ["oracle"]
+    (arg,) = [r for r in at200.sections["ranked"] if r["name"] == "action_rg"]
+    assert arg["vs_ref"]["diff"] > 0 and "oracle" not in at200.missing and "rg" in at200.missing
+    board = out.parent.parent
+    render_board(board / "entries", board, curves_dir=out)
+    md = (board / "README.md").read_text()
+    assert md.index("## v2 · budget curve-100000 · walker2d") < md.index("## v2 · budget curve-200000 · hopper")
+    assert "residual-bench verify hopper/NAME@200000" in md and "curve-200000 · walker2d" not in md
+    assert "A longer budget than the standard 100000 steps" in md
+    rows = [r for r in parse_board(md) if r["budget"] == "curve-200000"]
+    assert [(r["scope"], r["section"], r["name"]) for r in rows] == [
+        ("hopper", "ranked", "action_rg"), ("hopper", "ranked", "raw"), ("hopper", "privileged", "oracle")]

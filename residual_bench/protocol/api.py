@@ -242,7 +242,8 @@ def board(out=None, *, curves=None, curve_checkpoints=None):
     """Render the board (``README.md``, ``index.html``, plots) from ``<out>/entries``
     and, first, the learning-curve runs of ``curves`` (default
     ``<out>/curves/<default version>``) at ``curve_checkpoints`` (default: the
-    standard budget's steps), one group per env."""
+    standard budget's steps, then each longer one where an env ranks two entries on
+    its standard table's tasks), one group per (checkpoint, env)."""
     from residual_bench.protocol import leaderboard
 
     out = leaderboard_dir(out)

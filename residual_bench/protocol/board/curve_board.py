@@ -25,6 +25,12 @@ a training run of ``C`` steps (it stops at the first episode boundary at or afte
   privileged runs -- measured, the run file's ``privileged_used`` -- shown apart);
 * **missing**: the built-in baselines with no run at ``C`` on the env, named under
   the group, so the board says what is still to train.
+* **checkpoints**: by default the standard budget's (100k on v2), then every larger
+  checkpoint of the runs at which an env *ranks* at least :data:`MIN_LONGER_RANKED`
+  entries on the tasks of its standard table (its ranked rows' headline cells) --
+  a longer budget, shown where it can compare (e.g. walker2d at 200k, where its
+  residuals start to gain; only on the fixed suite it could not); groups in that
+  order (the standard budget's first, then by training steps).
 * **date**: the latest day any of an entry's runs recorded episodes at ``C`` (the
   run file's ``dates``, a later evaluation's ``date``: ``curves.result_dates``); "—"
   for runs made before runs recorded dates.
@@ -38,13 +44,17 @@ from __future__ import annotations
 from residual_bench import benchmark
 from residual_bench._resources import data_dir
 
-from ..aggregate import aggregate, env_sort_key
+from ..aggregate import aggregate, env_sort_key, headline_matrices
 from ..store import ResultsStore
 from .ranking import BoardGroup, board_groups
 
-__all__ = ["CURVE_BUDGET_PREFIX", "curve_budget", "default_checkpoints", "curve_entries", "curve_groups"]
+__all__ = ["CURVE_BUDGET_PREFIX", "MIN_LONGER_RANKED", "curve_budget", "default_checkpoints", "curve_entries",
+           "curve_groups"]
 
 CURVE_BUDGET_PREFIX = "curve-"
+#: a checkpoint beyond the standard budget's is on the default board for an env
+#: where at least this many entries rank there on the tasks of its standard table
+MIN_LONGER_RANKED = 2
 
 
 def curve_budget(checkpoint: int) -> str:
@@ -155,27 +165,56 @@ def _entries(curves_dir, live, checkpoint, version, link, declared):
     return out
 
 
+def _cells(entry) -> frozenset:
+    """The (env, task) cells of an entry's headline (empty without one)."""
+    keys, scores, _, _ = headline_matrices(entry["aggregates"].get("groups") or [])
+    return frozenset((k[0], k[1]) for k in keys) if scores is not None else frozenset()
+
+
+def _ranked_cells(g: BoardGroup) -> list[frozenset]:
+    return [_cells(g.entries[r["name"]]) for r in g.sections["ranked"]]
+
+
 def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None) -> list[BoardGroup]:
-    """One :class:`BoardGroup` per (checkpoint, env) with curve runs there, larger
-    checkpoints first, envs in the benchmark's order; each names the built-in
-    baselines still missing on its env (``missing``). No runs: ``[]``."""
+    """One :class:`BoardGroup` per (checkpoint, env) with curve runs there, the
+    standard budget's checkpoint first, then by training steps, envs in the
+    benchmark's order; each names the built-in baselines still missing on its env
+    (``missing``). ``checkpoints`` None: the standard budget's, and the larger ones
+    where an env ranks at least :data:`MIN_LONGER_RANKED` entries on the tasks of its
+    standard table (only those envs' groups; see the module doc). No runs: ``[]``."""
     version = benchmark.normalize_version(version)
     from ..curves import builtin_baselines, has_runs
 
     if not has_runs(curves_dir):
         return []
-    cps = default_checkpoints(version) if checkpoints is None else [_checkpoint(c) for c in checkpoints]
-
-    groups = []
+    standard = default_checkpoints(version)
     baselines = builtin_baselines()
     live, declared = _live_runs(curves_dir), {}
-    for cp in sorted(set(cps), reverse=True):
+
+    def at(cp):
         entries = _entries(curves_dir, live, cp, version, link, declared)
+        out = []
         for env in sorted({e["env"] for e in entries}, key=env_sort_key):
             mine = [e for e in entries if e["env"] == env]
             (g,) = board_groups(mine, default_version=version)
             trained = {e["baseline"] for e in mine}
             g.scope = env
             g.missing = [b for b in baselines if b not in trained]
-            groups.append(g)
+            out.append(g)
+        return out
+
+    if checkpoints is None:
+        cps = list(standard)
+        longer = sorted({int(r["checkpoint"]) for _, rows in live for r in rows} - set(cps))
+        longer = [c for c in longer if c > max(cps)]
+    else:
+        cps, longer = [_checkpoint(c) for c in checkpoints], []
+    groups = [g for cp in sorted(set(cps), key=lambda c: (c not in standard, c)) for g in at(cp)]
+    tasks = {}                  # env -> the cells its standard table ranks on
+    for g in groups:
+        if g.budget in {curve_budget(c) for c in standard}:
+            tasks[g.scope] = frozenset().union(*_ranked_cells(g))
+    for cp in longer:
+        groups += [g for g in at(cp) if tasks.get(g.scope)
+                   and sum(c == tasks[g.scope] for c in _ranked_cells(g)) >= MIN_LONGER_RANKED]
     return groups

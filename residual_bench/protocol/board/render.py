@@ -40,7 +40,7 @@ from pathlib import Path
 
 from ..aggregate import REGIMES
 from . import plots
-from .curve_board import CURVE_BUDGET_PREFIX, curve_groups
+from .curve_board import CURVE_BUDGET_PREFIX, MIN_LONGER_RANKED, curve_groups, default_checkpoints
 from .entry import atomic_write, read_entries
 from .ranking import (
     MIN_RANKED_SEEDS,
@@ -138,15 +138,22 @@ def group_heading(g: BoardGroup) -> str:
 def _curve_note(g: BoardGroup) -> list:
     """What a learning-curve group is (see :mod:`.curve_board`), and what it still lacks."""
     steps = g.budget[len(CURVE_BUDGET_PREFIX):]
+    standard = [str(c) for c in default_checkpoints(g.benchmark_version)]
+    row = f"{g.scope}/NAME" + ("" if steps in standard else f"@{steps}")
     blocks = [("p", [
         ("b", "Learning-curve runs"), f" at {steps} training steps on {g.scope}: each baseline "
         "trained with the version's own recipe, its policy shipped at this checkpoint and its "
         "paired episodes evaluated there (the fixed suite while it trained, the ramp and switch "
         "suites afterwards, ", ("code", "residual-bench curves-eval"), "). Ranked within this env "
         "only. A seed without every task at this checkpoint counts in the env and regime means, "
-        "not in the headline. Verify a row with ", ("code", f"residual-bench verify {g.scope}/NAME"),
+        "not in the headline. Verify a row with ", ("code", f"residual-bench verify {row}"),
         " (its runs at this checkpoint; ", ("code", "--all"), " for every episode), all of them with ",
         ("code", "residual-bench curves --verify N"), "."], None)]
+    if steps not in standard:
+        blocks.append(("p", [
+            f"A longer budget than the standard {' / '.join(standard)} steps: the same runs trained on, "
+            f"shown because {g.scope} ranks at least {MIN_LONGER_RANKED} of them here on the tasks of its "
+            "standard table. Compare rows within this table only."], None))
     per_cell = sorted({round(e["n_episodes"] / n) for e in g.entries.values()
                        if (n := sum(len(c["seeds"]) for c in e["aggregates"]["groups"]))})
     if per_cell:
@@ -321,8 +328,9 @@ def render_board(entries_dir, out_dir, *, default_version: str | None = None, cu
 
     With ``curves_dir`` (a learning-curve folder of the default version, e.g.
     ``leaderboard/curves/v2``) the board first shows its runs at
-    ``curve_checkpoints`` (default: the standard budget's steps), one group per
-    env (:mod:`.curve_board`), and links its learning-curve plots."""
+    ``curve_checkpoints`` (default: the standard budget's steps, then the longer
+    ones where an env can rank: :func:`.curve_board.curve_groups`), one group per
+    (checkpoint, env), and links its learning-curve plots."""
     entries = read_entries(entries_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
