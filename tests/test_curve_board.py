@@ -190,8 +190,8 @@ def test_the_default_board_adds_a_longer_budget_where_an_env_ranks_two_entries_o
     walker = ("walker2d/clean-v2", "walker2d/mismatch-v2")
     for seed in range(3):
         # hopper: raw and action_rg trained on to 200k (ranked there on both tasks), raw alone to 400k
-        write_curve_run(runs, f"raw{seed}", "raw", seed, {100000: [10.0], 200000: [50.0 + seed], 400000: [60.0]},
-                        tasks=TASKS)
+        write_curve_run(runs, f"raw{seed}", "raw", seed,
+                        {50000: [0.0], 100000: [10.0], 200000: [50.0 + seed], 400000: [60.0]}, tasks=TASKS)
         write_curve_run(runs, f"arg{seed}", "action_rg", seed, {100000: [200.0 + seed], 200000: [300.0 + seed]},
                         tasks=TASKS)
         write_curve_run(runs, f"orc{seed}", "oracle", seed, {100000: [500.0], 200000: [600.0]}, tasks=TASKS,
@@ -225,3 +225,7 @@ def test_the_default_board_adds_a_longer_budget_where_an_env_ranks_two_entries_o
     rows = [r for r in parse_board(md) if r["budget"] == "curve-200000"]
     assert [(r["scope"], r["section"], r["name"]) for r in rows] == [
         ("hopper", "ranked", "action_rg"), ("hopper", "ranked", "raw"), ("hopper", "privileged", "oracle")]
+    # a shorter checkpoint is never added by default; named, it says what it is
+    render_board(board / "entries", board / "at50k", curves_dir=out, curve_checkpoints=[50000])
+    assert ("A shorter budget than the standard 100000 steps: the same runs earlier in training. Compare"
+            in (board / "at50k" / "README.md").read_text())

@@ -150,10 +150,13 @@ def _curve_note(g: BoardGroup) -> list:
         " (its runs at this checkpoint; ", ("code", "--all"), " for every episode), all of them with ",
         ("code", "residual-bench curves --verify N"), "."], None)]
     if steps not in standard:
+        longer = int(steps) > max(int(c) for c in standard)
         blocks.append(("p", [
-            f"A longer budget than the standard {' / '.join(standard)} steps: the same runs trained on, "
-            f"shown because {g.scope} ranks at least {MIN_LONGER_RANKED} of them here on the tasks of its "
-            "standard table. Compare rows within this table only."], None))
+            f"A {'longer' if longer else 'shorter'} budget than the standard {' / '.join(standard)} steps: "
+            f"the same runs {'trained on' if longer else 'earlier in training'}"
+            + (f" (the default board shows a longer budget where an env ranks at least {MIN_LONGER_RANKED} "
+               "entries on the tasks of its standard table)" if longer else "")
+            + ". Compare rows within this table only."], None))
     per_cell = sorted({round(e["n_episodes"] / n) for e in g.entries.values()
                        if (n := sum(len(c["seeds"]) for c in e["aggregates"]["groups"]))})
     if per_cell:
