@@ -44,9 +44,9 @@ from __future__ import annotations
 from residual_bench import benchmark
 from residual_bench._resources import data_dir
 
-from ..aggregate import aggregate, env_sort_key, headline_matrices
+from ..aggregate import aggregate, env_sort_key
 from ..store import ResultsStore
-from .ranking import BoardGroup, board_groups
+from .ranking import BoardGroup, board_groups, headline_cells
 
 __all__ = ["CURVE_BUDGET_PREFIX", "MIN_LONGER_RANKED", "curve_budget", "default_checkpoints", "curve_entries",
            "curve_groups"]
@@ -165,14 +165,8 @@ def _entries(curves_dir, live, checkpoint, version, link, declared):
     return out
 
 
-def _cells(entry) -> frozenset:
-    """The (env, task) cells of an entry's headline (empty without one)."""
-    keys, scores, _, _ = headline_matrices(entry["aggregates"].get("groups") or [])
-    return frozenset((k[0], k[1]) for k in keys) if scores is not None else frozenset()
-
-
 def _ranked_cells(g: BoardGroup) -> list[frozenset]:
-    return [_cells(g.entries[r["name"]]) for r in g.sections["ranked"]]
+    return [headline_cells(g.entries[r["name"]]) for r in g.sections["ranked"]]
 
 
 def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None) -> list[BoardGroup]:
@@ -210,10 +204,9 @@ def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None) -> li
     else:
         cps, longer = [_checkpoint(c) for c in checkpoints], []
     groups = [g for cp in sorted(set(cps), key=lambda c: (c not in standard, c)) for g in at(cp)]
-    tasks = {}                  # env -> the cells its standard table ranks on
-    for g in groups:
-        if g.budget in {curve_budget(c) for c in standard}:
-            tasks[g.scope] = frozenset().union(*_ranked_cells(g))
+    standard_budgets = {curve_budget(c) for c in standard}
+    tasks = {g.scope: frozenset().union(*_ranked_cells(g))     # env -> the cells its standard table ranks on
+             for g in groups if g.budget in standard_budgets}
     for cp in longer:
         groups += [g for g in at(cp) if tasks.get(g.scope)
                    and sum(c == tasks[g.scope] for c in _ranked_cells(g)) >= MIN_LONGER_RANKED]

@@ -65,6 +65,7 @@ __all__ = [
     "board_groups",
     "is_pipeline_check",
     "budget_label",
+    "headline_cells",
     "rank_gap",
     "REFERENCE_ENTRY",
 ]
@@ -187,6 +188,13 @@ def _cells_by_task(data: dict):
     if scores is None or len(by_task) != len(keys):
         return None
     return by_task, scores
+
+
+def headline_cells(data: dict) -> frozenset:
+    """The (env, task) cells of an entry's headline; empty when it has none or two
+    columns share a task (see :func:`_cells_by_task`)."""
+    c = _cells_by_task(data)
+    return frozenset(c[0]) if c is not None else frozenset()
 
 
 def rank_gap(a: dict, b: dict) -> dict | None:
