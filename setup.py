@@ -61,7 +61,7 @@ setup(
         "scipy>=1.10",
     ],
     extras_require={
-        "test": ["pytest>=7", "gymnasium[mujoco]>=1.0,<2"],
+        "test": ["pytest>=7", "pytest-xdist>=3", "gymnasium[mujoco]>=1.0,<2"],
     },
     entry_points={"console_scripts": ["residual-bench=residual_bench.cli:run"]},
 )
