@@ -196,3 +196,25 @@ def test_representation_env_passes_dm_env_conformance():
         t.setUp()
         getattr(t, name)()
         t.tearDown()
+
+
+@pytest.mark.parametrize("name", ["action_rg", "rg", "phase_action_rg"])
+def test_flat_rg_kernels_give_the_same_features_and_the_default_computes_only_the_kept_pairs(name):
+    from residual_bench.features import FLAT_RG_KERNELS, flat_rg_kernel
+
+    assert FLAT_RG_KERNELS == ("pairs", "full")
+    plant = lambda: rb.load_residual("hopper/nonlinear", seed=0, expert=expert_for("hopper"))  # noqa: E731
+    fast = RepresentationEnv(plant(), name)
+    with flat_rg_kernel("full"):
+        slow = RepresentationEnv(plant(), name)
+    assert fast.rep._ctx.flat_rg_kernel == "pairs" and slow.rep._ctx.flat_rg_kernel == "full"
+    rng = np.random.default_rng(0)
+    fast.reset(), slow.reset()
+    for _ in range(80):
+        a = rng.uniform(-1, 1, 3)
+        f, s = fast.step(a).observation["features"], slow.step(a).observation["features"]
+        np.testing.assert_allclose(f, s, atol=1e-5, rtol=0)
+    assert np.abs(f).max() > 0.01                              # real features, not zeros
+    with pytest.raises(ValueError, match=r"flat_rg_kernel must be one of \('pairs', 'full'\), got 'pair'"):
+        with flat_rg_kernel("pair"):
+            pass

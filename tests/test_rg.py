@@ -314,3 +314,27 @@ def test_public_entry_point_is_jitted():
     assert rg_mod._rg_tensor_jit._cache_size() == n + 1
     with pytest.raises(ValueError, match="xi must have shape"):
         rg_tensor(xf, xi=np.zeros((4, 3)))
+
+
+def test_pair_entries_are_the_full_tensors_entries_of_those_pairs_only():
+    from residual_bench.features.rg import rg_pair_entries
+
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((W0, 9)).astype(np.float32)
+    x[:, 2] = rng.chisquare(2, size=W0)
+    x[:, 5] = 0.7                                                  # a constant channel
+    pairs = [(0, 1), (4, 2), (5, 8), (3, 3), (1, 0)]               # either order; (3, 3) reads the diagonal
+    off, diag = rg_pair_entries(x, pairs)
+    full = np.asarray(RG(x))
+    assert off.shape == (4, len(pairs)) and diag.shape == (4, 9)
+    want = np.stack([full[:, i, j] for i, j in pairs], axis=-1)
+    np.testing.assert_allclose(np.asarray(off), want, atol=2e-6, rtol=0)     # float32 rounding only
+    np.testing.assert_allclose(np.asarray(diag), np.diagonal(full, axis1=-2, axis2=-1), atol=2e-6, rtol=0)
+    with jax.enable_x64(True):                                       # float64: the same up to 1e-12
+        off64, _ = rg_pair_entries(jnp.asarray(x, jnp.float64), pairs)
+        full64 = np.asarray(RG(jnp.asarray(x, jnp.float64)))
+        np.testing.assert_allclose(np.asarray(off64), np.stack([full64[:, i, j] for i, j in pairs], -1),
+                                   atol=1e-12, rtol=0)
+    assert np.asarray(off)[:, 0].tolist() == np.asarray(off)[:, 4].tolist()   # (0, 1) and (1, 0) are one pair
+    with pytest.raises(ValueError, match=r"pairs must index the window's 9 channels, got \[\[0, 9\]\]"):
+        rg_pair_entries(x, [(0, 9)])

@@ -300,3 +300,42 @@ def test_a_board_run_with_a_state_dir_continues_from_its_saved_state(tmp_path, m
     assert resumed_at and 300 <= resumed_at[0] < 700
     assert again["policy"] == plain["policy"] and again["episodes"] == plain["episodes"]
     assert os.listdir(states) == []              # removed once the run has trained
+
+
+def test_a_curve_run_continues_and_re_runs_with_the_flat_rg_kernel_it_was_made_with(tmp_path):
+    """New curve runs record the fast ``pairs`` kernel; a run recorded without one (made
+    before it existed, with the whole tensor) continues with ``full``, bit for bit."""
+    import json
+
+    def curve(checkpoints, kernel):
+        (spec,) = curves.curve_specs(["hopper"], ["action_rg"], [0], checkpoints, eval_episodes=1)
+        spec = _tiny(spec, checkpoints[-1], eval_tasks=["hopper/mismatch-v2"])
+        if kernel is None:
+            del spec["flat_rg_kernel"]
+        else:
+            spec["flat_rg_kernel"] = kernel
+        return spec
+
+    assert curve([300], "pairs")["run_key"] == curve([300], None)["run_key"] == curve([300], "full")["run_key"]
+    assert curves.curve_specs(["hopper"], ["action_rg"], [0], [300])[0]["flat_rg_kernel"] == "pairs"
+    quiet = lambda m: None  # noqa: E731
+    ref = str(tmp_path / "full")
+    curves.run_curves([curve([300, 600], "full")], ref, log=quiet)
+    old = str(tmp_path / "old")
+    curves.run_curves([curve([300], None)], old, log=quiet)          # an old run: no kernel recorded
+    new = curve([300, 600], "pairs")
+    curves.run_curves([new], old, log=quiet)                          # extended by a new spec
+    status = json.load(open(f"{old}/runs/{new['run_key']}.json"))
+    assert status["spec"]["flat_rg_kernel"] == "full" and status["extended_from"]
+    assert _episodes(old, new["run_key"]) == _episodes(ref, new["run_key"])
+    _, rspec, _ = curves.run_row(new["run_key"], status["spec"])
+    assert rspec["flat_rg_kernel"] == "full"
+    assert curves.verify_curves(old, log=quiet)["checkpoints"] == 2
+    fresh = str(tmp_path / "pairs")
+    curves.run_curves([new], fresh, log=quiet)
+    assert json.load(open(f"{fresh}/runs/{new['run_key']}.json"))["spec"]["flat_rg_kernel"] == "pairs"
+    # the kernels round differently, and a trained residual's episodes show it (so the checks above can fail)
+    assert _episodes(fresh, new["run_key"]) != _episodes(ref, new["run_key"])
+    assert curves.verify_curves(fresh, log=quiet)["checkpoints"] == 2
+    with pytest.raises(ValueError, match="flat_rg_kernel must be one of"):
+        core.make_rep_env(core.residual_env("hopper/clean-v2", 0), dict(new, flat_rg_kernel="fast"))

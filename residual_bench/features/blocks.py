@@ -45,6 +45,8 @@ last S values) and ``oracle`` (privileged: the mode one-hot and parameters).
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import functools
 from typing import Any, Callable, NamedTuple, Optional
@@ -54,10 +56,38 @@ import jax.numpy as jnp
 import numpy as np
 
 from residual_bench.features.channels import LayoutView, action_pairs, channel_layout, obs_pairs
-from residual_bench.features.rg import rg_tensor
+from residual_bench.features.rg import rg_pair_entries, rg_tensor
 
 NEEDS = ("window", "obs", "privileged")
 FEATURES = "features"
+
+#: How the flat ``rg`` / ``action_rg`` blocks compute their entries: ``"pairs"``
+#: (only the kept pairs and the diagonal, :func:`rg.rg_pair_entries`) or
+#: ``"full"`` (the whole (K, C, C) tensor, then the kept entries read from it,
+#: how every result before 2026-12-21 was made). The values are the same
+#: computation up to float32 rounding (~1e-6: XLA sums a different number of
+#: pairs in a different order), so a stored result is re-run with the kernel
+#: it was made with (a curve run's spec records it, ``flat_rg_kernel``).
+FLAT_RG_KERNELS = ("pairs", "full")
+_FLAT_RG_KERNEL = contextvars.ContextVar("flat_rg_kernel", default="pairs")
+
+
+@contextlib.contextmanager
+def flat_rg_kernel(kernel):
+    """Within the block, representations built compute flat RG features with
+    ``kernel`` (one of :data:`FLAT_RG_KERNELS`; default outside: ``"pairs"``)."""
+    if kernel not in FLAT_RG_KERNELS:
+        raise ValueError(f"flat_rg_kernel must be one of {FLAT_RG_KERNELS}, got {kernel!r}")
+    token = _FLAT_RG_KERNEL.set(kernel)
+    try:
+        yield kernel
+    finally:
+        _FLAT_RG_KERNEL.reset(token)
+
+
+def current_flat_rg_kernel():
+    """The flat RG kernel a representation built now uses (see :func:`flat_rg_kernel`)."""
+    return _FLAT_RG_KERNEL.get()
 
 PHASE_SCALE_Q = 0.5     # rad: typical amplitude of the gait joint's angle
 PHASE_SCALE_QD = 5.0    # rad/s: typical amplitude of its velocity
@@ -76,6 +106,7 @@ class BlockContext(LayoutView):
     num_depths: int
     keep: int
     coupled_mismatch: bool = False
+    flat_rg_kernel: str = "pairs"
 
     @functools.cached_property
     def act_idx(self):
@@ -187,11 +218,13 @@ def _actmap(u, dv, mask):
     return jnp.concatenate([slope, intercept, resid])
 
 
-def _flat_rg(window, pairs, num_depths):
-    d = rg_tensor(window, num_depths=num_depths)
-    i, j = np.asarray([p[0] for p in pairs]), np.asarray([p[1] for p in pairs])
-    diag = jnp.diagonal(d, axis1=-2, axis2=-1)
-    return jnp.concatenate([d[:, i, j].ravel(), diag.ravel()])
+def _flat_rg(window, pairs, num_depths, kernel):
+    if kernel == "full":
+        d = rg_tensor(window, num_depths=num_depths)
+        i, j = np.asarray([p[0] for p in pairs]), np.asarray([p[1] for p in pairs])
+        return jnp.concatenate([d[:, i, j].ravel(), jnp.diagonal(d, axis1=-2, axis2=-1).ravel()])
+    off, diag = rg_pair_entries(window, pairs, num_depths=num_depths)   # only the pairs kept
+    return jnp.concatenate([off.ravel(), diag.ravel()])
 
 
 def _phase(ctx, x):
@@ -274,10 +307,12 @@ BLOCKS = _table(
                  compute=lambda c, x: _masked_moments(x.act, x.mask)),
     FeatureBlock("actmap", size=lambda c: 3 * c.num_actuators, compute=_actmap_block),
     FeatureBlock("rg", size=lambda c: c.num_depths * (len(obs_pairs(c, c.keep)) + len(c.obs_delta_index)),
-                 compute=lambda c, x: _flat_rg(x.win[:, c.obs_delta_idx], obs_pairs(c, c.keep), c.num_depths)),
+                 compute=lambda c, x: _flat_rg(x.win[:, c.obs_delta_idx], obs_pairs(c, c.keep), c.num_depths,
+                                               c.flat_rg_kernel)),
     FeatureBlock("action_rg", size=lambda c: c.num_depths * (len(action_pairs(c.num_actuators, c.keep))
                                                              + c.num_channels),
-                 compute=lambda c, x: _flat_rg(x.act, action_pairs(c.num_actuators, c.keep), c.num_depths)),
+                 compute=lambda c, x: _flat_rg(x.act, action_pairs(c.num_actuators, c.keep), c.num_depths,
+                                               c.flat_rg_kernel)),
     FeatureBlock("action_rg2d_full", size=lambda c: (c.num_depths, c.num_channels, c.num_channels),
                  compute=_rg2d, output="rg2d"),
     FeatureBlock("action_rg2d_seq", size=lambda c: (c.num_depths, c.num_channels, c.num_channels),

@@ -14,7 +14,8 @@ This module re-exports the public names of the pieces, one idea per file:
 """
 
 from residual_bench.features.blocks import (  # noqa: F401
-    BLOCKS, ORACLE_MODES, BlockContext, BlockInputs, FeatureBlock, feature_plan, oracle_dim, oracle_vector)
+    BLOCKS, FLAT_RG_KERNELS, ORACLE_MODES, BlockContext, BlockInputs, FeatureBlock, current_flat_rg_kernel,
+    feature_plan, flat_rg_kernel, oracle_dim, oracle_vector)
 from residual_bench.features.channels import (  # noqa: F401
     CHANNEL_SETS, EnvInfo, action_pairs, channel_layout, obs_pairs)
 from residual_bench.features.env import RepresentationEnv  # noqa: F401

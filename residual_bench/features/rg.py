@@ -99,7 +99,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["default_xi", "rg_tensor"]
+__all__ = ["default_xi", "rg_pair_entries", "rg_tensor"]
 
 _DEFAULT_RADII = (0.5, 1.0, 1.5, 2.0)
 _NUM_ANGLES = 8
@@ -292,6 +292,52 @@ _rg_tensor_jit = jax.jit(_rg_tensor_kernel, static_argnames=("num_depths", "stat
 def _rg_tensor_impl(window, num_depths: int = 4, xi=None, eps: float = 1e-3,
                     reg: float = 1e-6) -> jax.Array:
     """The un-jitted computation behind :func:`rg_tensor` (op by op when called eagerly)."""
+    C = np.shape(window)[-1]
+    iu, ju = np.triu_indices(C, 1)
+    diag, off = _rg_parts(window, num_depths, xi, eps, reg, iu, ju)
+    npairs = iu.size
+    if npairs == 0:
+        return diag[..., None]
+    # --- assemble the symmetric (C, C) matrix with one gather ------------------
+    idx = np.empty((C, C), dtype=np.int32)
+    idx[np.arange(C), np.arange(C)] = np.arange(C)
+    idx[iu, ju] = C + np.arange(npairs)
+    idx[ju, iu] = C + np.arange(npairs)
+    full = jnp.concatenate([diag, off], axis=-1)                     # (..., K, C + N)
+    return jnp.take(full, jnp.asarray(idx), axis=-1)
+
+
+def rg_pair_entries(window, pairs, num_depths: int = 4, xi=None, eps: float = 1e-3,
+                    reg: float = 1e-6):
+    """``(D[..., :, i, j] for (i, j) in pairs, the diagonal D[..., :, c, c])`` of
+    :func:`rg_tensor` (shapes ``(..., K, len(pairs))`` and ``(..., K, C)``),
+    computing only those pairs: the same operations entry by entry as the full
+    tensor (each pair's whitening, phases and ECF are its own), so the values
+    are the full tensor's, at a fraction of its cost when few pairs are needed
+    (the flat ``rg`` / ``action_rg`` features keep 12 of C (C - 1) / 2 pairs).
+    ``pairs``: a concrete sequence of channel index pairs (either order; a pair
+    ``(c, c)`` reads the diagonal). Traceable, not jitted itself (it inlines
+    into the caller's program)."""
+    _check_window(np.shape(window), num_depths)
+    C = np.shape(window)[-1]
+    p = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if p.size and (p.min() < 0 or p.max() >= C):
+        raise ValueError(f"pairs must index the window's {C} channels, got {p.tolist()}")
+    lo, hi = np.minimum(p[:, 0], p[:, 1]), np.maximum(p[:, 0], p[:, 1])
+    offd = lo != hi
+    uniq = sorted(set(zip(lo[offd].tolist(), hi[offd].tolist())))
+    iu = np.asarray([a for a, _ in uniq], dtype=np.int64)
+    ju = np.asarray([b for _, b in uniq], dtype=np.int64)
+    diag, off = _rg_parts(window, num_depths, xi, eps, reg, iu, ju)
+    pos = {q: C + n for n, q in enumerate(uniq)}
+    idx = np.asarray([pos[(a, b)] if a != b else a for a, b in zip(lo.tolist(), hi.tolist())], dtype=np.int32)
+    both = jnp.concatenate([diag, off], axis=-1) if uniq else diag
+    return jnp.take(both, jnp.asarray(idx), axis=-1), diag
+
+
+def _rg_parts(window, num_depths, xi, eps, reg, iu, ju):
+    """``(diag (..., K, C), off (..., K, N))``: the diagonal and the entries of the
+    pairs ``(iu[n], ju[n])`` (``iu < ju``, NumPy index arrays) of the RG tensor."""
     x = jnp.asarray(window)
     dtype = x.dtype
     if not jnp.issubdtype(dtype, jnp.floating) or jnp.finfo(dtype).bits < 32:
@@ -353,10 +399,8 @@ def _rg_tensor_impl(window, num_depths: int = 4, xi=None, eps: float = 1e-3,
     diag = _ecf_distance(ph, seg, gauss_r, denom_r)                  # (..., C, K)
     diag = jnp.swapaxes(diag, -1, -2)                                # (..., K, C)
 
-    iu, ju = np.triu_indices(C, 1)
-    npairs = iu.size
-    if npairs == 0:
-        return diag[..., None]
+    if iu.size == 0:
+        return diag, diag[..., :0]
 
     # --- per-pair 2x2 symmetric whitening -------------------------------------
     xa = xc[..., iu, :]                                              # (..., N, W)
@@ -391,11 +435,4 @@ def _rg_tensor_impl(window, num_depths: int = 4, xi=None, eps: float = 1e-3,
     ph = fa[..., :, None] * pa[..., :, None, :] + fb[..., :, None] * pb[..., :, None, :]
     off = _ecf_distance(ph, seg, gauss_xi, denom_xi)                 # (..., N, K)
     off = jnp.swapaxes(off, -1, -2)                                  # (..., K, N)
-
-    # --- assemble the symmetric (C, C) matrix with one gather ------------------
-    idx = np.empty((C, C), dtype=np.int32)
-    idx[np.arange(C), np.arange(C)] = np.arange(C)
-    idx[iu, ju] = C + np.arange(npairs)
-    idx[ju, iu] = C + np.arange(npairs)
-    full = jnp.concatenate([diag, off], axis=-1)                     # (..., K, C + N)
-    return jnp.take(full, jnp.asarray(idx), axis=-1)
+    return diag, off

@@ -26,7 +26,7 @@ import dataclasses
 import numpy as np
 from dm_env import specs
 
-from residual_bench.features.blocks import BlockContext, feature_plan, get_blocks
+from residual_bench.features.blocks import BlockContext, current_flat_rg_kernel, feature_plan, get_blocks
 from residual_bench.features.channels import EnvInfo, channel_layout
 
 WINDOW = 64
@@ -72,7 +72,7 @@ class Representation:
         self._record_dim = len(info.record_channels)
         ctx = BlockContext(info.layout, tuple(info.record_channels), self.channels, int(self.window),
                            int(self.history), int(self.num_depths), int(self.keep),
-                           bool(getattr(info, "coupled_mismatch", False)))
+                           bool(getattr(info, "coupled_mismatch", False)), current_flat_rg_kernel())
         self._ctx = ctx
         self._plan = feature_plan(self._blocks, ctx)
         self.privileged = bool(self._plan.privileged_blocks)

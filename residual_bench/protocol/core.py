@@ -297,13 +297,17 @@ def entry_point(spec):
 
 def make_rep_env(residual, spec, factory=None):
     """The residual env seen through the spec's representation (``factory``:
-    the resolved entry point; resolved from the spec when None)."""
-    from residual_bench.features import RepresentationEnv
+    the resolved entry point; resolved from the spec when None), its flat RG
+    features computed with the spec's ``flat_rg_kernel`` (``features.blocks``;
+    a spec without one -- every result made before the kernel was recorded --
+    ``"full"``, the kernel it was made with)."""
+    from residual_bench.features import RepresentationEnv, flat_rg_kernel
 
     factory = entry_point(spec) if factory is None else factory
     kwargs = (spec.get("hyperparameters") or {}).get("representation", {})
-    return RepresentationEnv(residual, make_representation(factory, residual, kwargs,
-                                                           spec["representation"]))
+    with flat_rg_kernel(spec.get("flat_rg_kernel", "full")):
+        return RepresentationEnv(residual, make_representation(factory, residual, kwargs,
+                                                               spec["representation"]))
 
 
 def _privileged_used(rep_env) -> bool:

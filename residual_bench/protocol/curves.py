@@ -67,6 +67,9 @@ SUMMARY_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "che
                    "episodes", "mean_diff", "sd_diff", "ci95_low", "ci95_high", "sd_run_means",
                    "mean_steps", "mean_train_wall_s"]
 CURVE_BUDGET = "standard"    # min replay size, eval seed base; train steps = the last checkpoint
+#: the flat RG kernel a new curve run is made with (``features.blocks.FLAT_RG_KERNELS``;
+#: a run's spec records its own, runs recorded without one were made with "full")
+NEW_RUN_FLAT_RG_KERNEL = "pairs"
 
 
 def default_out(version=None, board_dir="leaderboard"):
@@ -173,6 +176,7 @@ def curve_specs(envs, representations, seeds, checkpoints, *, mixture=None, vers
                 (spec,) = submission.run_specs(man, tasks, eval_seeds, entry=man.name, folder=man.folder,
                                                train_steps=cps[-1])
                 spec["checkpoints"] = cps
+                spec["flat_rg_kernel"] = NEW_RUN_FLAT_RG_KERNEL   # recorded, not keyed: see run_curve
                 spec["run_key"] = run_key(spec)
                 specs.append(spec)
     return specs
@@ -568,6 +572,9 @@ def run_curve(spec, out, log=print, deadline=None):
     cont = _continuation(spec, out)
     if cont is not None:
         source, st, kept, old_rows, saved = cont
+        # a run continues with the flat RG kernel it was made with (bit for bit), whatever new specs get
+        spec = dict(spec, flat_rg_kernel=st["spec"].get("flat_rg_kernel", "full"))
+        status["spec"] = {k: v for k, v in spec.items() if k not in ("submission_dir",)}
         resume, wall0 = saved["state"], saved["train_wall_s"]
         resume.setdefault("checkpoints_done", list(kept))   # states written before it was recorded
         rows = [dict(r, run_key=key) for r in old_rows]
@@ -835,6 +842,7 @@ def run_row(key, spec):
            "benchmark_version": spec["benchmark_version"]}
     V.check_installed(row)
     rspec = V.spec_of(row, V.submission_folder(row))
+    rspec["flat_rg_kernel"] = spec.get("flat_rg_kernel", "full")     # re-run as it was made
     return row, rspec, core.entry_point(rspec)
 
 
