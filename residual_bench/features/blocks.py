@@ -64,7 +64,7 @@ FEATURES = "features"
 #: How the flat ``rg`` / ``action_rg`` blocks compute their entries: ``"pairs"``
 #: (only the kept pairs and the diagonal, :func:`rg.rg_pair_entries`) or
 #: ``"full"`` (the whole (K, C, C) tensor, then the kept entries read from it,
-#: how every result before 2026-12-21 was made). The values are the same
+#: how every result recorded without a kernel was made). The values are the same
 #: computation up to float32 rounding (~1e-6: XLA sums a different number of
 #: pairs in a different order), so a stored result is re-run with the kernel
 #: it was made with (a curve run's spec records it, ``flat_rg_kernel``).
