@@ -69,6 +69,8 @@ FEATURES = "features"
 #: pairs in a different order), so a stored result is re-run with the kernel
 #: it was made with (a curve run's spec records it, ``flat_rg_kernel``).
 FLAT_RG_KERNELS = ("pairs", "full")
+#: the kernel of every result recorded without one
+UNRECORDED_FLAT_RG_KERNEL = "full"
 _FLAT_RG_KERNEL = contextvars.ContextVar("flat_rg_kernel", default="pairs")
 
 

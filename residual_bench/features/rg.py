@@ -331,7 +331,7 @@ def rg_pair_entries(window, pairs, num_depths: int = 4, xi=None, eps: float = 1e
     diag, off = _rg_parts(window, num_depths, xi, eps, reg, iu, ju)
     pos = {q: C + n for n, q in enumerate(uniq)}
     idx = np.asarray([pos[(a, b)] if a != b else a for a, b in zip(lo.tolist(), hi.tolist())], dtype=np.int32)
-    both = jnp.concatenate([diag, off], axis=-1) if uniq else diag
+    both = jnp.concatenate([diag, off], axis=-1)                      # (..., K, C + N)
     return jnp.take(both, jnp.asarray(idx), axis=-1), diag
 
 

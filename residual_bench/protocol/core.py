@@ -51,7 +51,7 @@ __all__ = [
     "Budget", "get_budget", "residual_config", "resolved_alpha", "resolved_encoders", "eval_tasks",
     "code_version", "run_episode", "PassiveActor", "ZeroResidual", "residual_env",
     "expert_return", "expert_sha256", "folder_sha256", "run_identity",
-    "make_representation", "make_rep_env", "entry_point", "policy_bytes", "training_setup", "train_residual",
+    "make_representation", "flat_rg_kernel_of", "make_rep_env", "entry_point", "policy_bytes", "training_setup", "train_residual",
     "paired_episodes", "evaluate_paired",
     "execute_run",
 ]
@@ -295,17 +295,24 @@ def entry_point(spec):
     return load_entry_point(spec["entry_point"], spec.get("submission_dir"))
 
 
+def flat_rg_kernel_of(spec):
+    """The flat RG kernel a run spec's results are made (and re-run) with: its
+    ``flat_rg_kernel``, or for a spec recorded without one
+    ``features.blocks.UNRECORDED_FLAT_RG_KERNEL``."""
+    from residual_bench.features.blocks import UNRECORDED_FLAT_RG_KERNEL
+
+    return spec.get("flat_rg_kernel", UNRECORDED_FLAT_RG_KERNEL)
+
+
 def make_rep_env(residual, spec, factory=None):
     """The residual env seen through the spec's representation (``factory``:
     the resolved entry point; resolved from the spec when None), its flat RG
-    features computed with the spec's ``flat_rg_kernel`` (``features.blocks``;
-    a spec without one -- every result made before the kernel was recorded --
-    ``"full"``, the kernel it was made with)."""
+    features computed with the spec's kernel (:func:`flat_rg_kernel_of`)."""
     from residual_bench.features import RepresentationEnv, flat_rg_kernel
 
     factory = entry_point(spec) if factory is None else factory
     kwargs = (spec.get("hyperparameters") or {}).get("representation", {})
-    with flat_rg_kernel(spec.get("flat_rg_kernel", "full")):
+    with flat_rg_kernel(flat_rg_kernel_of(spec)):
         return RepresentationEnv(residual, make_representation(factory, residual, kwargs,
                                                                spec["representation"]))
 

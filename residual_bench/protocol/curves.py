@@ -564,17 +564,16 @@ def run_curve(spec, out, log=print, deadline=None):
     label = f"{spec['env']}/{spec['mixture']}/{spec['representation']}/seed{spec['seed']}"
     expert_rets = cached_expert_returns(spec, out, log)
     factory = core.entry_point(spec)
+    cont = _continuation(spec, out)
+    if cont is not None:    # a run continues with the flat RG kernel it was made with, whatever new specs get
+        spec = dict(spec, flat_rg_kernel=core.flat_rg_kernel_of(cont[1]["spec"]))
     public = {k: v for k, v in spec.items() if k not in ("submission_dir",)}
     status = {"spec": public, "checkpoints_done": [], "steps": {}, "train_wall_s": {}, "eval_wall_s": {},
               "policy_sha256": {}, "privileged_used": False, "complete": False,
               "code_version": core.code_version()}
     rows, resume, wall0 = [], None, 0.0
-    cont = _continuation(spec, out)
     if cont is not None:
         source, st, kept, old_rows, saved = cont
-        # a run continues with the flat RG kernel it was made with (bit for bit), whatever new specs get
-        spec = dict(spec, flat_rg_kernel=st["spec"].get("flat_rg_kernel", "full"))
-        status["spec"] = {k: v for k, v in spec.items() if k not in ("submission_dir",)}
         resume, wall0 = saved["state"], saved["train_wall_s"]
         resume.setdefault("checkpoints_done", list(kept))   # states written before it was recorded
         rows = [dict(r, run_key=key) for r in old_rows]
@@ -842,7 +841,7 @@ def run_row(key, spec):
            "benchmark_version": spec["benchmark_version"]}
     V.check_installed(row)
     rspec = V.spec_of(row, V.submission_folder(row))
-    rspec["flat_rg_kernel"] = spec.get("flat_rg_kernel", "full")     # re-run as it was made
+    rspec["flat_rg_kernel"] = core.flat_rg_kernel_of(spec)     # re-run as it was made
     return row, rspec, core.entry_point(rspec)
 
 
