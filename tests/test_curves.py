@@ -227,6 +227,28 @@ def test_budget_rule_finds_quick_where_oracle_and_best_beat_raw_and_standard_whe
     assert r2["quick"] is None and r2["standard"] is None and "1 seed(s)" in r2["why"][50000]
 
 
+def test_budget_rule_judges_the_best_among_representations_with_enough_seeds():
+    # a one-seed representation that leads must neither hide a three-seed one that qualifies
+    # nor, still rising, keep the curves from counting as flat
+    rng = np.random.default_rng(1)
+    rows = []
+    means = {"raw": (-300, -200, -150), "oracle": (-100, 200, 205), "action_rg": (-200, 150, 155)}
+    for rep, ms in means.items():
+        for cp, m in zip((25000, 50000, 100000), ms):
+            rows += _rows("hopper", rep, cp, m + rng.normal(0, 50, 30))
+    (plain,) = curves.budget_rule(rows)
+    assert plain["quick"] == 50000 and plain["standard"] == 50000
+    for cp, m in zip((25000, 50000, 100000), (0, 600, 1500)):
+        rows += _rows("hopper", "action_rg2d_seq", cp, m + rng.normal(0, 50, 10), runs=1)
+    (r,) = curves.budget_rule(rows)
+    assert r["quick"] == 50000 and r["standard"] == 50000
+    assert "action_rg +" in r["why"][50000] and "action_rg2d_seq" not in r["why"][50000]
+    # with no representation judged (all below 3 seeds) the leader is named with its seed count
+    lone = [x for x in rows if x["representation"] != "action_rg"]
+    (r2,) = curves.budget_rule(lone)
+    assert r2["quick"] is None and "action_rg2d_seq: 1 seed(s)" in r2["why"][50000]
+
+
 def test_a_run_claimed_by_a_live_process_is_left_to_it(tmp_path):
     import os
 

@@ -1179,7 +1179,8 @@ def budget_rule(rows, *, reference="raw", privileged=("oracle",), min_runs=3):
     """The budgets the curves support, per (env, mixture), as the board issue defines them.
 
     ``quick``: the smallest checkpoint at which both the privileged oracle and
-    the best non-privileged representation (other than ``reference``) have a
+    the best non-privileged representation (other than ``reference``; best by
+    fixed-suite mean among those with ``min_runs`` seeds at that checkpoint) have a
     fixed-suite diff whose 95% t-interval is above 0 *and* exceeds the
     reference's (95% Welch interval of the difference above 0), each with at
     least ``min_runs`` training seeds. ``standard``: the first checkpoint at or
@@ -1219,9 +1220,16 @@ def budget_rule(rows, *, reference="raw", privileged=("oracle",), min_runs=3):
             return ok, f"{rep} {m:+.0f} (vs {reference} {gap:+.0f}, Welch low {lo:+.0f}{runs_txt})"
 
         candidates = [rep for rep in reps if rep != reference and rep not in privileged]
+
+        def mean_at(rep, c):
+            d = stats(rep, c)[0]
+            return d.mean() if d.size else -np.inf
+
         for c in cps:
-            best = max(candidates, key=lambda rep: stats(rep, c)[0].mean() if stats(rep, c)[0].size else -np.inf,
-                       default=None)
+            # the best is picked among the representations with enough seeds to be judged: a
+            # one-seed run that happens to lead must not hide a three-seed one that qualifies
+            judged = [rep for rep in candidates if stats(rep, c)[1] >= min_runs]
+            best = max(judged or candidates, key=lambda rep: mean_at(rep, c), default=None)
             checks = [passes(p, c) for p in privileged if p in reps] + ([passes(best, c)] if best else [])
             res["why"][c] = "; ".join(w for _, w in checks) or "no representation besides the reference"
             if res["quick"] is None and checks and len(checks) == len([p for p in privileged if p in reps]) + 1 \
@@ -1232,9 +1240,9 @@ def budget_rule(rows, *, reference="raw", privileged=("oracle",), min_runs=3):
             for c, nxt in zip(later, later[1:]):
                 flat = True
                 for rep in [p for p in privileged if p in reps] + candidates:
-                    d, _ = stats(rep, c)
+                    d, runs = stats(rep, c)
                     d2, _ = stats(rep, nxt)
-                    if d.size > 1 and d2.size and d2.mean() - d.mean() > 1.96 * np.std(d, ddof=1) / np.sqrt(d.size):
+                    if runs >= min_runs and d.size > 1 and d2.size and d2.mean() - d.mean() > 1.96 * np.std(d, ddof=1) / np.sqrt(d.size):
                         flat = False
                 if flat:
                     res["standard"] = c
