@@ -251,6 +251,23 @@ def _cmd_curves_eval(args):
     return 0
 
 
+def _cmd_inspect(args):
+    from residual_bench.protocol import curves, inspection
+
+    env, sep, rep = args.run.partition("/")
+    if not sep or not env or not rep:
+        raise SystemExit(f"inspect: {args.run!r} is not ENV/REPRESENTATION, e.g. ant/oracle")
+    out = args.out or curves.default_out(args.version)
+    tasks = args.tasks.split(",") if args.tasks else None
+    try:
+        res = inspection.inspect_run(out, env, rep, args.seed, checkpoint=args.checkpoint, tasks=tasks,
+                                     episodes=args.episodes, mixture=args.mixture)
+    except ValueError as exc:
+        raise SystemExit(f"inspect: {exc}") from None
+    print(inspection.format_report(res, f"{env}/{rep} seed {args.seed}"))
+    return 0
+
+
 def _cmd_recipe(args):
     from residual_bench.protocol import curves, recipe
 
@@ -400,6 +417,18 @@ def build_parser():
                     help="allowed |re-run - stored| return (default 0: exact, same platform)")
     vf.add_argument("--submission", default=None, help="a third-party entry's submission folder")
     vf.set_defaults(func=_cmd_verify)
+    ins = sub.add_parser("inspect", help="what a curve run's shipped residual does on paired episodes: returns, "
+                         "falls, mean |delta| and saturated actions per task")
+    ins.add_argument("run", help="ENV/REPRESENTATION, e.g. ant/oracle")
+    ins.add_argument("--seed", type=int, required=True, help="the run's training seed")
+    ins.add_argument("--checkpoint", type=int, default=None, help="training step (default the run's last)")
+    ins.add_argument("--tasks", default=None,
+                     help="comma-separated, e.g. clean,nonlinear or ant/ramp-delay-v2 (default the run's own)")
+    ins.add_argument("--episodes", type=int, default=2, help="paired episodes per task (the run's first seeds)")
+    ins.add_argument("--mixture", default=None, help="when the seed was trained on several mixtures")
+    ins.add_argument("--out", default=None, help="the curve folder (default leaderboard/curves/<version>)")
+    ins.add_argument("--version", default=None)
+    ins.set_defaults(func=_cmd_inspect)
     rc = sub.add_parser("recipe", help="recipe probes beside the plain recipe, seed by seed "
                         "(leaderboard/curves/RECIPE.md)")
     rc.add_argument("--base", default=None, help="the plain recipe's curves (default leaderboard/curves/<version>)")
