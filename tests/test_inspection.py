@@ -59,5 +59,7 @@ def test_the_command_prints_a_table_and_bad_input_is_named(run, capsys):
         inspection.inspect_run(out, "hopper", "raw", 0, checkpoint=200)
     with pytest.raises(ValueError, match="task 'cleen' is not one of hopper's evaluation tasks.*'clean'"):
         inspection.inspect_run(out, "hopper", "raw", 0, tasks=["cleen"])
+    with pytest.raises(ValueError, match="no curve runs under"):
+        inspection.inspect_run(out + "-none", "hopper", "raw", 0)
     with pytest.raises(ValueError, match="episodes = 0: must be a positive int"):
         inspection.inspect_run(out, "hopper", "raw", 0, episodes=0)

@@ -62,7 +62,9 @@ def _episode(env, actor):
 def find_run(out, env, representation, seed, mixture=None):
     """``(run_key, status)`` of the live curve run of (env, representation, seed[,
     mixture]) under ``out``; a ``ValueError`` naming what is there otherwise."""
-    statuses = curves._live_statuses(out)
+    statuses = {st["spec"]["run_key"]: st for st, _ in curves.live_runs(out)}
+    if not statuses:
+        raise ValueError(f"no curve runs under {out}")
     here = {k: st for k, st in statuses.items() if st["spec"]["env"] == env
             and st["spec"]["representation"] == representation}
     if not here:
