@@ -86,8 +86,10 @@ def test_minimal_actor_runs_unchanged(kind):
     results = loop.run(num_episodes=3)
     assert len(results) == 3 and logged == results
     for r in results:
-        assert set(r) >= {"episode_return", "episode_length", "steps_per_second"}
+        assert set(r) >= {"episode_return", "episode_length", "steps_per_second", "terminated"}
         assert r["episode_length"] >= 1 and np.isfinite(r["episode_return"]) and r["steps_per_second"] > 0
+        # an episode that ends before the 1000-step limit can only have ended in a fall
+        assert r["terminated"] == (r["episode_length"] < 1000)
     total = sum(r["episode_length"] for r in results)
     assert results[-1]["steps"] == total and results[-1]["episodes"] == 3
     assert actor.calls == {"select_action": total, "observe_first": 3, "observe": total, "update": total}
@@ -97,6 +99,9 @@ def test_minimal_actor_runs_unchanged(kind):
 def test_loop_step_budget_and_no_update():
     env = rb.load("hopper/clean", seed=1)
     actor = MinimalRandomActor(3, seed=1)
+    loop = EnvironmentLoop(env, actor, should_update=False, progress=False)
+    cut = loop.run_episode(max_steps=5)
+    assert cut["episode_length"] == 5 and cut["terminated"] is False      # cut short is not a fall
     loop = EnvironmentLoop(env, actor, should_update=False, progress=False)
     results = loop.run(num_steps=60)
     steps = sum(r["episode_length"] for r in results)

@@ -106,6 +106,8 @@ class EnvironmentLoop:
         self._episodes += 1
         dt = time.perf_counter() - start
         result = {"episode_return": ret, "episode_length": length,
+                  # ended by a terminal step (a fall), not by the time limit or max_steps
+                  "terminated": bool(ts.last() and float(ts.discount) == 0.0),
                   "steps_per_second": length / dt if dt > 0 else float("inf"),
                   "episodes": self._episodes, "steps": self._steps}
         self._log(result)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from residual_bench.agents.loop import evaluate_episode
 from residual_bench.protocol import core, curves
 
 #: a residual action component at or beyond this magnitude counts as saturated
@@ -46,17 +47,9 @@ class _Recording:
 
 
 def _episode(env, actor):
-    """(return, length, fell) of one episode of ``actor`` on ``env``."""
-    ts = env.reset()
-    actor.observe_first(ts)
-    ret, length = 0.0, 0
-    while not ts.last():
-        action = actor.select_action(ts.observation)
-        ts = env.step(action)
-        actor.observe(action, ts)
-        ret += float(ts.reward)
-        length += 1
-    return ret, length, float(ts.discount) == 0.0
+    """(return, length, fell) of one evaluation episode of ``actor`` on ``env``."""
+    r = evaluate_episode(env, actor)
+    return r["episode_return"], r["episode_length"], r["terminated"]
 
 
 def find_run(out, env, representation, seed, mixture=None):
