@@ -30,7 +30,6 @@ import os
 import time
 
 import residual_bench.benchmark as benchmark
-from residual_bench.agents import checkpoint
 from residual_bench.protocol import core, curves, platform
 
 __all__ = ["evaluate_more"]
@@ -96,14 +95,8 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
                 continue
             if row is None:
                 row, rspec, factory = curves.run_row(key, spec)
-            path = os.path.join(out, "policies", key, f"{cp}.msgpack")
             sha = status["policy_sha256"][str(cp)]
-            try:
-                checkpoint.verify(path, sha)
-            except (OSError, checkpoint.ChecksumError) as exc:
-                raise V.VerificationError(f"curve run {key} @ {cp}: {exc}") from None
-            with open(path, "rb") as f:
-                policy = f.read()
+            policy = curves.shipped_policy(out, key, status, cp)
             actor = None
             for eval_seeds, tasks in todo.items():
                 t0 = time.time()

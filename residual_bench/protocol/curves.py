@@ -234,7 +234,7 @@ def cached_expert_returns(spec, out, log):
     return rets
 
 
-def _live_statuses(out):
+def live_statuses(out):
     """``{key: status}`` of the runs under ``out`` that count: one per training
     lineage (``core.training_lineage``: a run and a longer rerun of it train the
     same steps, so pooling both would count one training twice) -- the one with
@@ -364,7 +364,7 @@ def live_runs(out):
     where ``out`` has no runs."""
     if not has_runs(out):
         return []
-    return [(st, _episodes(out, key, st)) for key, st in sorted(_live_statuses(out).items())]
+    return [(st, _episodes(out, key, st)) for key, st in sorted(live_statuses(out).items())]
 
 
 def _status(out, key):
@@ -510,7 +510,7 @@ def adopt_left_extras(out):
     if not os.path.isdir(runs_dir) or not os.path.isdir(os.path.join(out, EXTRA_DIR)):
         return []
     adopted = []
-    for key, status in sorted(_live_statuses(out).items()):
+    for key, status in sorted(live_statuses(out).items()):
         for source in dict.fromkeys(r.get("from") for r in status.get("resumed", ())):
             if source and source != key and os.path.exists(extra_paths(out, source)[0]):
                 _adopt_extras(out, key, status, source)
@@ -531,7 +531,7 @@ def _pace(out, spec):
     if not has_runs(out):
         return None
     same, env = [], []
-    for sp in _live_statuses(out).values():
+    for sp in live_statuses(out).values():
         if sp["spec"]["env"] != spec["env"]:
             continue
         done = [str(c) for c in sp.get("checkpoints_done", ())]
@@ -830,6 +830,21 @@ def run_curves(specs, out, log=print, workers=1, deadline=None, lockstep=1):
 CSV_ROUNDING = 0.5e-4
 
 
+def shipped_policy(out, key, status, cp):
+    """The bytes of a curve run's shipped policy at checkpoint ``cp``, after checking
+    them against the run's recorded sha256 (``verify.VerificationError`` naming the run
+    and checkpoint if they do not match or are missing)."""
+    from residual_bench.protocol import verify as V
+
+    path = os.path.join(out, "policies", key, f"{cp}.msgpack")
+    try:
+        checkpoint.verify(path, status["policy_sha256"][str(cp)])
+    except (OSError, checkpoint.ChecksumError) as exc:
+        raise V.VerificationError(f"curve run {key} @ {cp}: {exc}") from None
+    with open(path, "rb") as f:
+        return f.read()
+
+
 def run_row(key, spec):
     """``(row, spec, factory)`` a curve run's policy is rebuilt and re-run from (as
     ``protocol.verify`` does for board runs), after checking that the installed
@@ -874,7 +889,7 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None,
     runs_dir = os.path.join(out, "runs")
     if not os.path.isdir(runs_dir):
         raise ValueError(f"no curve runs under {out!r} (expected {runs_dir}/)")
-    statuses = _live_statuses(out)
+    statuses = live_statuses(out)
     if runs is not None:
         runs = set(runs)
         if runs - set(statuses):
@@ -923,13 +938,7 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None,
 
         done_cps = [cp for cp in status["checkpoints_done"] if checkpoints is None or int(cp) in checkpoints]
         for cp in done_cps:
-            path = os.path.join(out, "policies", key, f"{cp}.msgpack")
-            try:
-                checkpoint.verify(path, status["policy_sha256"][str(cp)])
-            except (OSError, checkpoint.ChecksumError) as exc:
-                raise V.VerificationError(f"curve run {key} @ {cp}: {exc}") from None
-            with open(path, "rb") as f:
-                policies[int(cp)] = f.read()
+            policies[int(cp)] = shipped_policy(out, key, status, cp)
             elsewhere = platform.difference(status.get("platform", {}).get(str(cp)))
             n_eps += rerun([r for r in rows if int(r["checkpoint"]) == int(cp)], int(cp), elsewhere, "")
             n_cps += 1
@@ -1289,7 +1298,7 @@ def collect(out):
     if not os.path.isdir(runs_dir):
         raise ValueError(f"no curve runs under {out!r} (expected {runs_dir}/)")
     adopt_left_extras(out)
-    statuses = _live_statuses(out)
+    statuses = live_statuses(out)
     rows = []
     for key in sorted(statuses):
         rows += _episodes(out, key, statuses[key])   # later evaluations' tasks reach the per-task tables only

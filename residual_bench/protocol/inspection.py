@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+import residual_bench.benchmark as benchmark
 from residual_bench.agents.loop import evaluate_episode
 from residual_bench.protocol import core, curves
 
@@ -55,7 +56,7 @@ def _episode(env, actor):
 def find_run(out, env, representation, seed, mixture=None):
     """``(run_key, status)`` of the live curve run of (env, representation, seed[,
     mixture]) under ``out``; a ``ValueError`` naming what is there otherwise."""
-    statuses = {st["spec"]["run_key"]: st for st, _ in curves.live_runs(out)}
+    statuses = curves.live_statuses(out) if curves.has_runs(out) else {}
     if not statuses:
         raise ValueError(f"no curve runs under {out}")
     here = {k: st for k, st in statuses.items() if st["spec"]["env"] == env
@@ -82,7 +83,7 @@ def _task_ids(spec, tasks):
     """The run's tasks (default its own evaluation tasks); short names such as
     ``clean`` or ``ramp-delay`` mean ``<env>/<name>-<version>``."""
     env, version = spec["env"], spec["benchmark_version"]
-    known = curves.env_tasks(version, env, ["eval-fixed", "eval-ramp", "eval-switch"])
+    known = curves.env_tasks(version, env, list(benchmark.protocol(version).eval_suites))
     if tasks is None:
         return list(spec["eval_tasks"])
     out = []
@@ -102,7 +103,6 @@ def inspect_run(out, env, representation, seed, *, checkpoint=None, tasks=None, 
     "episodes": [...], "tasks": [...]}``: per episode the returns, lengths and
     falls of residual and expert and the residual's ``mean_abs_delta`` and
     ``saturated`` fraction; per task their means."""
-    from residual_bench.agents import checkpoint as ckpt
     from residual_bench.protocol import verify as V
 
     if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
@@ -120,13 +120,7 @@ def inspect_run(out, env, representation, seed, *, checkpoint=None, tasks=None, 
     base = int(spec["eval_seeds"][0])
     seeds = [base + i for i in range(int(episodes))]
     row, rspec, factory = curves.run_row(key, spec)
-    path = f"{out}/policies/{key}/{cp}.msgpack"
-    try:
-        ckpt.verify(path, status["policy_sha256"][str(cp)])
-    except (OSError, ckpt.ChecksumError) as exc:
-        raise V.VerificationError(f"curve run {key} @ {cp}: {exc}") from None
-    with open(path, "rb") as f:
-        policy = f.read()
+    policy = curves.shipped_policy(out, key, status, cp)
     alpha = row["identity"]["alpha"]
     actor, rows = None, []
     for task in task_ids:
