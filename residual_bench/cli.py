@@ -192,6 +192,7 @@ def _cmd_curves(args):
                   f"verified, {oth['within_tolerance']} of {oth['episodes']} re-run episodes equal the stored "
                   f"ones (max |re-run - stored| = {oth['max_abs_deviation']:.3g}; chaotic episodes reproduce "
                   f"exactly only on their platform). Differences: " + " | ".join(oth["differences"]))
+            print("  " + _lean_line(oth))
     rows = curves.collect(out)
     print(f"{'env':<9} {'mixture':<15} {'representation':<28} {'steps':>7} {'runs':>4} {'n':>4} "
           f"{'mean diff':>10} {'95% CI':>20}")
@@ -221,9 +222,20 @@ def _cmd_verify(args):
               + (f"; {here} made on this platform reproduced, max |re-run - stored| = "
                  f"{r['max_abs_deviation']:.3g}" if here else "")
               + (f"; {oth['episodes']} made on another platform: {oth['within_tolerance']} equal the stored "
-                 f"returns, max |re-run - stored| = {oth['max_abs_deviation']:.3g} (not compared: "
-                 f"{' | '.join(oth['differences'])})" if oth["episodes"] else ""))
+                 f"returns, max |re-run - stored| = {oth['max_abs_deviation']:.3g}, {_lean_line(oth)} "
+                 f"({' | '.join(oth['differences'])})" if oth["episodes"] else ""))
     return 0
+
+
+def _lean_line(other):
+    """One line on the sign tests of episodes made on another platform (``verify.check_drift``)."""
+    lean = other["lean"].values()
+    above, below = sum(t["above"] for t in lean), sum(t["below"] for t in lean)
+    p = min((t["p"] for t in lean), default=1.0)
+    from residual_bench.protocol.verify import DRIFT_P
+
+    return (f"stored paired diff above / below its re-run in {above} / {below} episodes, smallest sign-test "
+            f"p {p:.2g} over {len(other['lean'])} group(s) (one under {DRIFT_P:g} / groups fails)")
 
 
 def _cmd_reproduce(args):

@@ -156,7 +156,7 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
     with pytest.raises(VerificationError, match="re-run residual return .* != stored"):
         curves.verify_curves(out, log=logs.append)
     # each checkpoint records the platform it was evaluated on; where that is another one,
-    # the re-run episodes are counted, not compared (chaotic episodes reproduce only there)
+    # the re-run episodes are counted, not compared one by one (chaotic episodes reproduce only there)
     from residual_bench.protocol import platform
 
     assert status["platform"] == {"300": platform.signature(), "600": platform.signature()}
@@ -178,6 +178,14 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
     assert oth["max_abs_deviation"] == pytest.approx(50, abs=0.01)
     assert any("cpu 'another CPU' stored" in d for d in oth["differences"])
     assert "2 made on another platform" in logs[-1]
+    # one sign test per board row (env, entry, mixture, checkpoint): every stored return is 50 above
+    # what its policy gives, which chaos on another CPU would not do (p = 2/2^5 with 5 episodes)
+    assert oth["lean"][f"curve row hopper/raw (train-mixed) @ 600"] == {"n": 2, "above": 2, "below": 0,
+                                                                        "mean": pytest.approx(50, abs=0.01),
+                                                                        "p": 0.5}
+    with pytest.raises(VerificationError, match=r"curve row hopper/raw \(train-mixed\) @ 600: made on another "
+                                                r"platform.*systematically above.* 5 stored higher, 0 lower"):
+        curves.verify_curves(out, checkpoints=[600], all_episodes=True, drift_level=0.1, log=logs.append)
 
 
 def test_collect_refuses_a_folder_without_runs(tmp_path):

@@ -296,3 +296,21 @@ def test_against_rliable_if_importable():
     # Different RNGs: agree up to Monte Carlo error.
     assert intervals["a"][0, 0] == pytest.approx(lo, abs=0.05 * width)
     assert intervals["a"][1, 0] == pytest.approx(hi, abs=0.05 * width)
+
+
+def test_sign_test_is_the_exact_binomial_test_over_the_nonzero_values():
+    x = [3.0, -1.0, 0.0, 2.5, 7.0, 1e-9, 4.0, -0.5, 6.0, 2.0]
+    t = stats.sign_test(x, zero=1e-6)           # 1e-9 and 0 are ties: 6 above, 2 below
+    assert (t.n, t.above, t.below) == (10, 6, 2)
+    assert t.p == pytest.approx(scipy.stats.binomtest(6, 8, 0.5).pvalue, rel=1e-12)
+    assert t.mean == pytest.approx(np.mean(x))
+    # m values all on one side reach p = 2^(1-m): 11 is the fewest that get under 0.001
+    assert stats.sign_test([5.0] * 11).p == pytest.approx(2.0 ** -10)
+    assert stats.sign_test([5.0] * 11).p < 1e-3 < stats.sign_test([5.0] * 10).p
+    assert stats.sign_test([-5.0] * 11).p == stats.sign_test([5.0] * 11).p       # two-sided
+    assert stats.sign_test([1.0, -1.0] * 20).p == 1.0
+    assert stats.sign_test([0.0, 0.0]).p == 1.0 and math.isnan(stats.sign_test([]).mean)
+    with pytest.raises(ValueError, match="x must be finite, got nan"):
+        stats.sign_test([1.0, float("nan")])
+    with pytest.raises(ValueError, match="zero must be a finite number >= 0, got -1"):
+        stats.sign_test([1.0], zero=-1)

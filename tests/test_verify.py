@@ -40,7 +40,7 @@ def test_a_fresh_entry_verifies_exactly_from_its_shipped_policies(board):
     assert report == {"entry": "raw", "runs": 2, "episodes_checked": 8, "episodes_total": 8,
                       "max_abs_deviation": 0.0,
                       "other_platform": {"episodes": 0, "within_tolerance": 0, "max_abs_deviation": 0.0,
-                                         "differences": []}}
+                                         "differences": [], "drifts": {}, "lean": {}}}
     sampled = verify_entry_file(board / "entries" / "raw.json", sample=1, log=lambda *a: None)
     assert sampled["episodes_checked"] == 2
 
@@ -139,7 +139,34 @@ def test_a_run_made_on_another_platform_is_re_run_but_not_compared(board, tmp_pa
     oth = report["other_platform"]
     assert report["episodes_checked"] == 8 and oth["episodes"] == 4 and oth["within_tolerance"] == 4
     assert oth["differences"] == [f"mujoco 0.0 stored, {platform.signature()['packages']['mujoco']} here"]
+    assert oth["lean"] == {"entry 'raw'": {"n": 4, "above": 0, "below": 0, "mean": 0.0, "p": 1.0}}
     # the swapped policy is still caught by its sha256 on any platform
     shutil.copy(b / "policies" / f"{r1}.msgpack", b / "policies" / f"{r0}.msgpack")
     with pytest.raises(VerificationError, match=f"run {r0}: policy .* has sha256 .*tampered"):
         verify_board(str(b), log=lambda *a: None)
+
+
+def test_elsewhere_stored_diffs_that_lean_one_way_fail(board, tmp_path, monkeypatch):
+    # on another platform no episode has to match, but an honest re-run is as likely to come out
+    # above the stored return as below: stored diffs all above what the policy gives here fail
+    from residual_bench.protocol import core
+
+    b = _copy(board, tmp_path)
+    for rid in json.loads((b / "entries" / "raw.json").read_text())["run_ids"]:
+        path = b / "runs" / f"{rid}.json"
+        blob = json.loads(path.read_text())
+        info = json.loads(blob["run"]["checksums"]["run_info"])
+        info["platform"]["cpu"] = "another CPU"
+        blob["run"]["checksums"]["run_info"] = json.dumps(info, sort_keys=True)
+        path.write_text(json.dumps(blob))
+    honest = core.expert_return         # the expert alone does 50 better here than the entry says
+    monkeypatch.setattr(core, "expert_return", lambda *a, **k: honest(*a, **k) + 50.0)
+    # 8 episodes all one way: p = 2 / 2^8 = 0.0078, under a level of 0.01, not under the default 0.001
+    with pytest.raises(VerificationError, match=r"entry 'raw': made on another platform, its stored paired "
+                                                r"diffs are systematically above .* 8 stored higher, 0 lower, "
+                                                r"mean stored - re-run \+50\.0"):
+        verify_board(str(b), all_episodes=True, drift_level=0.01, log=lambda *a: None)
+    (report,) = verify_board(str(b), all_episodes=True, log=lambda *a: None)
+    assert report["other_platform"]["lean"]["entry 'raw'"]["above"] == 8
+    with pytest.raises(ValueError, match="drift level must be a probability in \\(0, 1\\], got 0"):
+        verify_board(str(b), all_episodes=True, drift_level=0, log=lambda *a: None)

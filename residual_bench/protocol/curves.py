@@ -861,7 +861,7 @@ def run_row(key, spec):
 
 
 def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None, checkpoints=None,
-                  all_episodes=False):
+                  all_episodes=False, drift_level=None):
     """Re-run a seeded sample of each curve run's paired episodes, at every
     checkpoint it finished, with the policy shipped for that checkpoint.
     ``runs`` (run keys) and ``checkpoints`` (steps) restrict it, e.g. to one
@@ -875,10 +875,14 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None,
     and expert returns equal the stored ones (within ``tolerance`` plus the
     CSV's rounding). Raises ``verify.VerificationError`` naming the run,
     checkpoint, task and seed. A checkpoint made on another platform (or before
-    platforms were recorded) is re-run too, but its returns cannot be expected
-    to match (chaotic episodes): they are counted, not failed. Returns ``{"runs",
-    "checkpoints", "episodes", "max_abs_deviation", "other_platform": {"checkpoints",
-    "episodes", "within_tolerance", "max_abs_deviation", "differences"}, "later": {"evaluations",
+    platforms were recorded) is re-run too, but its episodes cannot be expected
+    to match one by one (chaotic episodes): they are counted, and each board row's
+    (env, entry, mixture, checkpoint) differences are sign-tested together
+    (``verify.check_drift``: stored diffs systematically above or below their
+    re-runs fail; ``drift_level``: its family-wise level, default ``verify.DRIFT_P``).
+    Returns ``{"runs", "checkpoints", "episodes", "max_abs_deviation",
+    "other_platform": {"checkpoints", "episodes", "within_tolerance", "max_abs_deviation",
+    "differences", "drifts", "lean"}, "later": {"evaluations",
     "episodes", "this_platform"}, "episodes_total"}`` (``later``: the re-run episodes of later
     evaluations, :mod:`protocol.curve_evals`, included in ``episodes``; ``episodes_total``: the
     stored episodes the re-runs were drawn from)."""
@@ -928,12 +932,13 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None,
                 if actor is None:
                     actor = V.residual_actor(row, policies[cp], rspec, factory, ep["task"], int(ep["eval_seed"]))
                 where = f"curve run {key} ({spec['representation']} seed {spec['seed']}) @ {cp}{what}:"
-                dev = V.rerun_paired(where, row, rspec, factory, actor, ep, tolerance + CSV_ROUNDING,
-                                     strict=elsewhere is None)
+                dev, drift = V.rerun_paired(where, row, rspec, factory, actor, ep, tolerance + CSV_ROUNDING,
+                                            strict=elsewhere is None)
                 if elsewhere is None:
                     worst = max(worst, dev)
                 else:
-                    V.count_elsewhere(other, dev, tolerance + CSV_ROUNDING, elsewhere)
+                    V.count_elsewhere(other, dev, tolerance + CSV_ROUNDING, elsewhere, drift,
+                                      f"curve row {spec['env']}/{spec['entry']} ({spec['mixture']}) @ {cp}")
             return len(pick)
 
         done_cps = [cp for cp in status["checkpoints_done"] if checkpoints is None or int(cp) in checkpoints]
@@ -972,7 +977,8 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None,
         log(f"[verify] curve run {spec['env']}/{spec['representation']}/seed{spec['seed']}: "
             + (f"{done} checkpoint(s) reproduced" if not n_other else
                f"{done - n_other} checkpoint(s) reproduced, {n_other} made on another platform "
-               "(policies and identity verified; returns re-run, not compared)"))
+               "(policies and identity verified; returns re-run, sign-tested per row)"))
+    V.check_drift(other, V.DRIFT_P if drift_level is None else drift_level)
     return {"runs": n_runs, "checkpoints": n_cps, "episodes": n_eps, "max_abs_deviation": worst,
             "other_platform": other, "later": later, "episodes_total": n_total}
 

@@ -27,6 +27,10 @@ This module holds pure, seeded functions over such matrices (numpy + scipy only)
 * :func:`difference_ci` -- the gap between two entries' statistics on the same
   tasks, with a stratified-bootstrap interval (each entry's runs resampled
   independently within each task): whether one rank is separated from the next.
+* :func:`sign_test` -- whether paired differences lean to one side of 0 (exact
+  two-sided binomial sign test over the nonzero ones): how ``verify`` tells a
+  re-run made on another CPU (chaotic, symmetric) from stored returns that are
+  systematically off.
 
 Conventions: inputs must be finite (a NaN or inf raises ``ValueError`` instead of
 silently propagating); results that are undefined for the sample size (an sd of
@@ -58,6 +62,8 @@ __all__ = [
     "harm_rate",
     "Difference",
     "difference_ci",
+    "SignTest",
+    "sign_test",
 ]
 
 #: Absolute floor on the denominator of :func:`normalized_diff` (return units).
@@ -73,7 +79,7 @@ def _finite_array(x, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if not np.all(np.isfinite(a)):
         bad = a[~np.isfinite(a)].ravel()[0]
-        raise ValueError(f"{name} must be finite, got {bad!r}")
+        raise ValueError(f"{name} must be finite, got {float(bad)!r}")
     return a
 
 
@@ -373,3 +379,39 @@ def difference_ci(a, b, *, statistic: Callable = iqm, n_boot: int = 2000, seed: 
     low, high, provisional = small_n_widen(point, float(low), float(high),
                                            min(a.shape[0], b.shape[0]), small_n_threshold)
     return Difference(diff=point, low=low, high=high, provisional=provisional)
+
+
+@dataclasses.dataclass(frozen=True)
+class SignTest:
+    """Result of :func:`sign_test`: how many differences are above and below
+    ``0`` (zeros count in neither), their mean over all values (zeros
+    included) and the exact two-sided p-value (1.0 when none is nonzero)."""
+
+    n: int
+    above: int
+    below: int
+    mean: float
+    p: float
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def sign_test(x, zero: float = 0.0) -> SignTest:
+    """Exact two-sided sign test of "``x`` is symmetric about 0".
+
+    Values with ``|x| <= zero`` count as ties and are dropped (the usual sign
+    test); of the rest, the number above 0 is Binomial(m, 1/2) under the null,
+    and ``p = min(1, 2 P(K <= min(above, below)))``. Distribution-free, so a
+    heavy tail (an episode that falls on one CPU and not on the other) weighs
+    like any other difference; ``m`` nonzero values can reach at most
+    ``p = 2^(1-m)``.
+    """
+    a = _finite_array(x, "x").ravel()
+    if not (isinstance(zero, (int, float)) and math.isfinite(zero) and zero >= 0):
+        raise ValueError(f"zero must be a finite number >= 0, got {zero!r}")
+    above, below = int(np.sum(a > zero)), int(np.sum(a < -zero))
+    m = above + below
+    p = 1.0 if m == 0 else min(1.0, 2.0 * float(scipy.stats.binom.cdf(min(above, below), m, 0.5)))
+    mean = float(a.mean()) if a.size else float("nan")
+    return SignTest(n=int(a.size), above=above, below=below, mean=mean, p=p)

@@ -21,10 +21,20 @@ On the platform the runs were made on (``protocol.platform``: the numeric
 stack and the CPU, recorded in each run's info) the returns are reproduced
 exactly (every random draw is seeded, the evaluation actor is deterministic),
 or within ``tolerance`` (return points); a mismatch fails. Elsewhere a
-last-bit difference can decide whether a chaotic episode falls, so the
-sampled episodes are re-run and reported but not failed (the hashes, the
-checksum and the identities above are checked on every platform). Any failure
-raises :class:`VerificationError` naming the entry, run, task and seed.
+last-bit difference can decide whether a chaotic episode falls, so no single
+episode is expected to match (the hashes, the checksum and the identities
+above are checked on every platform). But an honest re-run there is another
+draw of the same episode, as likely to come out above the stored one as below:
+the differences ``stored diff - re-run diff`` of one entry (a curve row: one
+env, mixture, representation and checkpoint) are symmetric about 0. A sample
+whose differences lean to one side (exact sign test, :func:`check_drift`,
+p < :data:`DRIFT_P` over all the groups one call tests, Bonferroni) fails:
+stored returns that are systematically higher (or lower) than the policy gives.
+It has power only with enough differing episodes: 11 at the least for one
+group, so ``--all`` rather than the default sample. A few edited episodes
+among many, on another platform, still pass. Any failure raises
+:class:`VerificationError` naming the entry, run, task and seed (or, for a
+lean, the entry and the counts).
 
 ``verify_board`` also takes the board's learning-curve rows by ``ENV/NAME``
 (``hopper/action_rg``; ``ENV/NAME@STEPS`` for another checkpoint than the
@@ -41,11 +51,16 @@ import re
 import numpy as np
 
 from residual_bench._resources import data_dir
-from residual_bench.protocol import core, export, platform
+from residual_bench.protocol import core, export, platform, stats
 from residual_bench.protocol.board.entry import read_entry, verify_entry
 
 __all__ = ["VerificationError", "verify_entry_file", "verify_board", "verify_curve_row", "residual_actor",
-           "check_installed", "submission_folder", "spec_of", "rerun_paired", "elsewhere_tally", "count_elsewhere"]
+           "check_installed", "submission_folder", "spec_of", "rerun_paired", "elsewhere_tally", "count_elsewhere",
+           "DRIFT_P", "check_drift"]
+
+#: Family-wise level of :func:`check_drift`: over all the groups one verify
+#: call tests, the chance that honest results made on another platform fail.
+DRIFT_P = 1e-3
 
 
 class VerificationError(ValueError):
@@ -114,33 +129,69 @@ def rerun_paired(where, row, spec, factory, actor, episode, tolerance, strict=Tr
     ``return_expert``): the residual ``actor`` and the expert alone on the same task
     and seed. Raises :class:`VerificationError` (``where``, task, seed) when either
     return is further than ``tolerance`` from the stored one (unless ``strict`` is
-    false: an episode stored on another platform); returns the larger deviation."""
+    false: an episode stored on another platform). Returns ``(deviation, drift)``:
+    the larger of the two returns' deviations, and the stored paired diff minus
+    the re-run one (0.0 where both returns are within ``tolerance``)."""
     task, s = episode["task"], int(episode["eval_seed"])
     env = core.make_rep_env(core.residual_env(task, s, alpha=row["identity"]["alpha"]), spec, factory)
     worst = 0.0
-    for what, got, want in (("residual", core.run_episode(env, actor), episode["return_residual"]),
-                            ("expert", core.expert_return(task, s), episode["return_expert"])):
-        dev = abs(float(got) - float(want))
+    got = {}
+    for what, value, want in (("residual", core.run_episode(env, actor), episode["return_residual"]),
+                              ("expert", core.expert_return(task, s), episode["return_expert"])):
+        got[what] = float(value)
+        dev = abs(float(value) - float(want))
         worst = max(worst, dev)
         if strict and dev > tolerance:
-            raise VerificationError(f"{where} {task} seed {s}: re-run {what} return {got!r} != stored "
+            raise VerificationError(f"{where} {task} seed {s}: re-run {what} return {value!r} != stored "
                                     f"{want!r} (|diff| {dev:.6g} > tolerance {tolerance})")
-    return worst
+    if worst <= tolerance:
+        return worst, 0.0
+    stored = float(episode["return_residual"]) - float(episode["return_expert"])
+    return worst, stored - (got["residual"] - got["expert"])
 
 
 def elsewhere_tally():
-    """An empty count of re-run episodes whose results were made on another platform."""
-    return {"episodes": 0, "within_tolerance": 0, "max_abs_deviation": 0.0, "differences": []}
+    """An empty count of re-run episodes whose results were made on another platform
+    (``drifts``: group -> the episodes' ``stored diff - re-run diff``, see
+    :func:`check_drift`; ``lean``: group -> its sign test, filled by it)."""
+    return {"episodes": 0, "within_tolerance": 0, "max_abs_deviation": 0.0, "differences": [],
+            "drifts": {}, "lean": {}}
 
 
-def count_elsewhere(tally, dev, tolerance, elsewhere):
+def count_elsewhere(tally, dev, tolerance, elsewhere, drift=0.0, group=""):
     """Count one re-run episode of a result made on another platform (``elsewhere``:
-    what differs, from ``platform.difference``), whose deviation ``dev`` was not failed."""
+    what differs, from ``platform.difference``), whose deviation ``dev`` was not
+    failed, and its ``drift`` (from :func:`rerun_paired`) under ``group`` (what
+    :func:`check_drift` tests together: one entry, one curve row)."""
     tally["episodes"] += 1
     tally["within_tolerance"] += int(dev <= tolerance)
     tally["max_abs_deviation"] = max(tally["max_abs_deviation"], dev)
+    tally["drifts"].setdefault(group, []).append(float(drift))
     if elsewhere not in tally["differences"]:
         tally["differences"].append(elsewhere)
+
+
+def check_drift(tally, level=DRIFT_P):
+    """Sign-test each group's drifts (:func:`stats.sign_test`) and record it in
+    ``tally["lean"]``; raises :class:`VerificationError` for the first group whose
+    p-value is below ``level`` divided by the number of groups (Bonferroni), i.e.
+    whose stored paired diffs are systematically above (or below) their re-runs."""
+    if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level <= 1:
+        raise ValueError(f"drift level must be a probability in (0, 1], got {level!r}")
+    groups = sorted(tally["drifts"])
+    for g in groups:
+        tally["lean"][g] = stats.sign_test(tally["drifts"][g]).to_dict()
+    cut = level / max(1, len(groups))
+    for g in groups:
+        t = tally["lean"][g]
+        if t["p"] < cut:
+            side = "above" if t["above"] > t["below"] else "below"
+            raise VerificationError(
+                f"{g}: made on another platform, its stored paired diffs are systematically {side} what "
+                f"the shipped policies give here: of {t['n']} re-run episodes {t['above']} stored higher, "
+                f"{t['below']} lower, mean stored - re-run {t['mean']:+.1f} (sign test p = {t['p']:.2g} < "
+                f"{cut:.2g}); a re-run on another CPU comes out above or below at random "
+                f"({' | '.join(tally['differences'])})")
 
 
 def check_installed(row):
@@ -159,9 +210,10 @@ def check_installed(row):
 
 
 def verify_entry_file(entry_path, board_dir=None, *, sample=3, all_episodes=False, seed=0,
-                      tolerance=0.0, submission_dir=None, log=print):
+                      tolerance=0.0, submission_dir=None, log=print, drift_level=DRIFT_P):
     """Verify one entry file (see the module docstring); returns a report dict
-    ``{"entry", "runs", "episodes_checked", "episodes_total", "max_abs_deviation"}``."""
+    ``{"entry", "runs", "episodes_checked", "episodes_total", "max_abs_deviation",
+    "other_platform"}``. ``drift_level``: :func:`check_drift`'s level."""
     from residual_bench.protocol.store import ResultsStore
 
     if isinstance(sample, bool) or not isinstance(sample, int) or sample < 1:
@@ -214,17 +266,18 @@ def verify_entry_file(entry_path, board_dir=None, *, sample=3, all_episodes=Fals
             task, s = ep["task"], int(ep["eval_seed"])
             if actor is None:
                 actor = residual_actor(row, policies[rid][0], spec, factory, task, s)
-            dev = rerun_paired(f"entry {name!r}: run {rid}", row, spec, factory, actor, ep, tolerance,
-                               strict=elsewhere is None)
+            dev, drift = rerun_paired(f"entry {name!r}: run {rid}", row, spec, factory, actor, ep, tolerance,
+                                      strict=elsewhere is None)
             if elsewhere is None:
                 worst = max(worst, dev)
             else:
-                count_elsewhere(other, dev, tolerance, elsewhere)
+                count_elsewhere(other, dev, tolerance, elsewhere, drift, f"entry {name!r}")
             checked += 1
         log(f"[verify] {name} run {rid} ({row['env']}, seed {row['seed']}): {len(pick)} of {len(eps)} "
             + ("episodes reproduced" if elsewhere is None else
                f"episodes re-run; made on another platform ({elsewhere}): policy and identity verified, "
-               "returns not compared"))
+               "returns compared as a sample (check_drift)"))
+    check_drift(other, drift_level)
     return {"entry": name, "runs": len(rows), "episodes_checked": checked, "episodes_total": total,
             "max_abs_deviation": worst, "other_platform": other}
 
@@ -243,7 +296,7 @@ _CURVE_ROW = re.compile(r"(?P<env>[a-z0-9_]+)/(?P<name>[^@/]+)(?:@(?P<steps>\d+)
 
 
 def verify_curve_row(board_dir, name, *, sample=3, all_episodes=False, seed=0, tolerance=0.0,
-                     submission_dir=None):
+                     submission_dir=None, drift_level=DRIFT_P):
     """Verify one learning-curve row of the board, ``ENV/NAME[@STEPS]`` (see the
     module doc); returns a report shaped like :func:`verify_entry_file`'s."""
     from residual_bench import benchmark
@@ -268,7 +321,8 @@ def verify_curve_row(board_dir, name, *, sample=3, all_episodes=False, seed=0, t
                          f"{known}")
     (row,) = match
     rep = curves.verify_curves(cdir, sample=sample, seed=seed, tolerance=tolerance, log=lambda *a: None,
-                               runs=row["run_ids"], checkpoints=[cp], all_episodes=all_episodes)
+                               runs=row["run_ids"], checkpoints=[cp], all_episodes=all_episodes,
+                               drift_level=drift_level)
     return {"entry": f"{m['env']}/{m['name']} @ {curve_budget(cp)}", "runs": rep["runs"],
             "episodes_checked": rep["episodes"], "episodes_total": rep["episodes_total"],
             "max_abs_deviation": rep["max_abs_deviation"], "other_platform": rep["other_platform"]}
