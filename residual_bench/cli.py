@@ -229,11 +229,11 @@ def _cmd_verify(args):
 
 def _lean_line(other):
     """One line on the sign tests of episodes made on another platform (``verify.check_drift``)."""
+    from residual_bench.protocol.verify import DRIFT_P
+
     lean = other["lean"].values()
     above, below = sum(t["above"] for t in lean), sum(t["below"] for t in lean)
     p = min((t["p"] for t in lean), default=1.0)
-    from residual_bench.protocol.verify import DRIFT_P
-
     return (f"stored paired diff above / below its re-run in {above} / {below} episodes, smallest sign-test "
             f"p {p:.2g} over {len(other['lean'])} group(s) (one under {DRIFT_P:g} / groups fails)")
 
