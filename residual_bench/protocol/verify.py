@@ -158,7 +158,7 @@ def elsewhere_tally():
             "drifts": {}, "lean": {}}
 
 
-def count_elsewhere(tally, dev, tolerance, elsewhere, drift=0.0, group=""):
+def count_elsewhere(tally, dev, tolerance, elsewhere, drift, group):
     """Count one re-run episode of a result made on another platform (``elsewhere``:
     what differs, from ``platform.difference``), whose deviation ``dev`` was not
     failed, and its ``drift`` (from :func:`rerun_paired`) under ``group`` (what
@@ -178,12 +178,9 @@ def check_drift(tally, level=DRIFT_P):
     whose stored paired diffs are systematically above (or below) their re-runs."""
     if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level <= 1:
         raise ValueError(f"drift level must be a probability in (0, 1], got {level!r}")
-    groups = sorted(tally["drifts"])
-    for g in groups:
-        tally["lean"][g] = stats.sign_test(tally["drifts"][g]).to_dict()
-    cut = level / max(1, len(groups))
-    for g in groups:
-        t = tally["lean"][g]
+    cut = level / max(1, len(tally["drifts"]))
+    for g in sorted(tally["drifts"]):
+        t = tally["lean"][g] = stats.sign_test(tally["drifts"][g]).to_dict()
         if t["p"] < cut:
             side = "above" if t["above"] > t["below"] else "below"
             raise VerificationError(
