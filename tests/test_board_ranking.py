@@ -261,3 +261,48 @@ def test_plot_has_one_panel_per_group(budget):
     out = dict(plots.board_plots(board_groups(es, default_version="v1")))
     assert set(out) == {"diff_by_task.png", "heatmap_hopper.png"}
     assert all(v[:8] == b"\x89PNG\r\n\x1a\n" for v in out.values())
+
+
+def test_each_group_says_what_its_intervals_show():
+    """The paragraph above a group's tables counts what the intervals in them say:
+    entries above / below 0 and above / below raw, whether rank 1 is separated,
+    the privileged reference; nothing for a pipeline check."""
+    from residual_bench.protocol.board.ranking import group_reading
+
+    rng = np.random.default_rng(3)
+    raw = rng.normal(0.2, 0.05, (5, 3))
+    es = [with_cells(entry("raw", 0, range(5)), raw),
+          with_cells(entry("best", 0, range(5)), rng.normal(1.0, 0.05, (5, 3))),
+          with_cells(entry("tie", 0, range(5)), raw[::-1] + 1e-3),
+          with_cells(entry("bad", 0, range(5)), rng.normal(-0.5, 0.05, (5, 3))),
+          with_cells(entry("oracle", 0, range(5), declared=True), rng.normal(0.6, 0.05, (5, 3)))]
+    heads = {"raw": (0.1, 0.3), "best": (0.9, 1.1), "tie": (-0.1, 0.4), "bad": (-0.6, -0.4),
+             "oracle": (0.5, 0.7)}
+    for e in es:
+        h = e["aggregates"]["headline"]
+        h["ci_low"], h["ci_high"] = heads[e["entry"]]
+    (g,) = board_groups(es, default_version="v1")
+    rd = group_reading(g)
+    assert [r["name"] for r in g.sections["ranked"]] == ["best", "tie", "raw", "bad"]
+    assert (rd["n_ranked"], rd["gain"], rd["harm"], rd["unclear"]) == (4, ["best", "raw"], ["bad"], ["tie"])
+    assert (rd["reference"], rd["above_ref"], rd["below_ref"]) == ("raw", ["best"], ["bad"])
+    assert rd["top"] == "best" and rd["top_separated"] is True
+    assert [(p[0], p[4]) for p in rd["privileged"]] == [("oracle", 1)]
+    md = to_markdown(layout([g], "entries", []))
+    para = next(ln for ln in md.splitlines() if ln.startswith("**At these seeds:**"))
+    assert "of the 4 ranked entries, 2 improve on the expert" in para and "1 harms it" in para
+    assert "1 beats raw (vs raw interval above 0): best; 1 falls below it: bad." in para
+    assert "Rank 1 (best) is separated from rank 2." in para
+    assert "Privileged reference oracle:" in para and "interval above 0." in para
+    assert "At these seeds" in to_html(layout([g], "entries", []))
+    assert len(parse_board(md)) == 5                         # a paragraph, not a table row
+    # tied top ranks, no raw: no reference sentence
+    (g2,) = board_groups([es[2], with_cells(entry("tie2", 0, range(5)), raw[::-1] + 2e-3)],
+                         default_version="v1")
+    para2 = next(ln for ln in to_markdown(layout([g2], "entries", [])).splitlines()
+                 if ln.startswith("**At these seeds:**"))
+    assert "read the top ranks as tied" in para2 and "beat" not in para2
+    # a pipeline check says nothing of its intervals
+    smoke = [entry("a", 0.5, range(5), budget="smoke"), entry("b", 0.1, range(5), budget="smoke")]
+    assert "At these seeds" not in to_markdown(layout(board_groups(smoke, default_version="v1"),
+                                                      "entries", []))

@@ -67,6 +67,7 @@ __all__ = [
     "budget_label",
     "headline_cells",
     "rank_gap",
+    "group_reading",
     "REFERENCE_ENTRY",
 ]
 
@@ -207,6 +208,47 @@ def rank_gap(a: dict, b: dict) -> dict | None:
         return None
     sb = cb[1][:, [cb[0][k] for k in ca[0]]]            # b's columns in a's task order
     return stats.difference_ci(ca[1], sb).to_dict()
+
+
+def _sign(lo, hi) -> int:
+    """+1 when an interval lies above 0, -1 below, 0 when it holds 0 (or is unknown)."""
+    if lo is None or hi is None or lo != lo or hi != hi:
+        return 0
+    return 1 if lo > 0 else -1 if hi < 0 else 0
+
+
+def group_reading(g: "BoardGroup") -> dict:
+    """What a group's intervals say at its seeds, for the text above its tables
+    (no judgement beyond the intervals already shown in them):
+
+    * ``gain`` / ``harm`` / ``unclear``: the ranked entries whose headline
+      interval lies above 0 (they improve on the expert), below 0 (they harm
+      it), or holds 0;
+    * ``above_ref`` / ``below_ref``: the ranked entries whose ``vs_ref``
+      interval lies above / below 0 (empty without a reference);
+    * ``top_separated``: whether rank 1's gap to rank 2 excludes 0 (None with
+      fewer than 2 ranks or no gap);
+    * ``privileged``: ``(name, iqm, ci_low, ci_high, sign)`` per privileged row.
+
+    Names keep the ranked order."""
+    ranked = g.sections["ranked"]
+    sign = {r["name"]: _sign(r["ci_low"], r["ci_high"]) for r in ranked}
+    ref = {r["name"]: _sign(r["vs_ref"]["low"], r["vs_ref"]["high"]) if r.get("vs_ref") else 0
+           for r in ranked}
+    gap = ranked[0].get("gap") if len(ranked) > 1 else None
+    return {
+        "n_ranked": len(ranked),
+        "gain": [n for n in sign if sign[n] > 0],
+        "harm": [n for n in sign if sign[n] < 0],
+        "unclear": [n for n in sign if sign[n] == 0],
+        "reference": g.reference,
+        "above_ref": [n for n in ref if ref[n] > 0],
+        "below_ref": [n for n in ref if ref[n] < 0],
+        "top": ranked[0]["name"] if ranked else None,
+        "top_separated": None if gap is None else bool(gap["separated"]),
+        "privileged": [(r["name"], r["iqm"], r["ci_low"], r["ci_high"], _sign(r["ci_low"], r["ci_high"]))
+                       for r in g.sections["privileged"]],
+    }
 
 
 def _headline_key(r):

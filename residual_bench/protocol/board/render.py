@@ -9,6 +9,7 @@ Layout of ``README.md``::
     # residual-bench leaderboard
     <how to read the board>
     ## v1 · budget standard                       one section per (version, budget)
+    <what the group's intervals say at its seeds> (ranking.group_reading; not for smoke)
     ### Ranked entries                            Rank | Entry | Budget | Kind | ...
     ### Not ranked: fewer than 3 training seeds   the same columns without Rank
     ### Not ranked: privilege not measured (entry schema 1)
@@ -50,6 +51,7 @@ from .ranking import (
     BoardGroup,
     board_groups,
     budget_label,
+    group_reading,
 )
 
 __all__ = ["TITLE", "layout", "to_markdown", "to_html", "render_board", "parse_board"]
@@ -168,6 +170,40 @@ def _curve_note(g: BoardGroup) -> list:
     return blocks
 
 
+_SIDE = {1: "above 0", -1: "below 0", 0: "holds 0"}
+
+
+def _reading(g: BoardGroup) -> list:
+    """One paragraph on what the group's intervals say (``ranking.group_reading``);
+    none for a pipeline check or a group with nothing ranked."""
+    rd = group_reading(g)
+    n = rd["n_ranked"]
+    if g.pipeline_check or n == 0:
+        return []
+    def k(names, one, many):
+        return f"{len(names)} {one if len(names) == 1 else many}"
+
+    spans = [("b", "At these seeds:"),
+             f" of the {n} ranked entries, {k(rd['gain'], 'improves', 'improve')} on the expert (headline "
+             f"interval above 0), {k(rd['harm'], 'harms', 'harm')} it (interval below 0) and "
+             f"{k(rd['unclear'], 'is', 'are')} not separated from 0."]
+    if rd["reference"]:
+        ref = rd["reference"]
+        spans.append(f" {k(rd['above_ref'], 'beats', 'beat')} {ref} (vs {ref} interval above 0)"
+                     + (": " + ", ".join(rd["above_ref"]) if rd["above_ref"] else "")
+                     + f"; {k(rd['below_ref'], 'falls', 'fall')} below it"
+                     + (": " + ", ".join(rd["below_ref"]) if rd["below_ref"] else "") + ".")
+    if rd["top_separated"] is not None:
+        spans.append(f" Rank 1 ({rd['top']}) is " + ("separated from rank 2." if rd["top_separated"] else
+                     "not separated from rank 2: read the top ranks as tied."))
+    for name, iqm, lo, hi, side in rd["privileged"]:
+        if iqm is not None:
+            head = (f"{iqm:.3f} [n/a]" if lo is None or hi is None
+                    else f"{iqm:.3f} [{lo:.3f}, {hi:.3f}], interval {_SIDE[side]}")
+            spans.append(f" Privileged reference {name}: {head}.")
+    return [("p", spans, None)]
+
+
 def _intro() -> list:
     return [("p", [
         "Scores are paired differences ", ("code", "diff = R(expert + residual) - R(expert)"),
@@ -208,6 +244,7 @@ def layout(groups: list[BoardGroup], entries_link: str, plot_names: list[str]) -
                                  _PIPELINE_NOTE], "pipeline"))
         if g.budget.startswith(CURVE_BUDGET_PREFIX):
             blocks += _curve_note(g)
+        blocks += _reading(g)
         for s in SECTIONS:
             rows = g.sections[s]
             if not rows and s != "ranked":
