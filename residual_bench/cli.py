@@ -263,6 +263,25 @@ def _cmd_curves_eval(args):
     return 0
 
 
+def _cmd_plan(args):
+    from residual_bench.protocol import curves, plan
+
+    out = args.out or curves.default_out(args.version)
+    envs = args.envs.split(",") if args.envs else None
+    try:
+        items = plan.board_plan(out, envs=envs, checkpoint=args.checkpoint, seeds=args.seeds, version=args.version)
+    except ValueError as exc:
+        raise SystemExit(f"plan: {exc}")
+    print(f"the board at {items[0]['checkpoint'] if items else args.checkpoint} steps, {args.seeds} seeds per "
+          f"row, from {out}:")
+    print(plan.format_plan(items, show_all=args.all))
+    cmds = plan.plan_commands(items, out=args.out, version=args.version)
+    if cmds:
+        print("\nto fill it (one per core; each command resumes where it stopped):")
+        print("\n".join(cmds))
+    return 0
+
+
 def _cmd_inspect(args):
     from residual_bench.protocol import curves, inspection
 
@@ -441,6 +460,16 @@ def build_parser():
     ins.add_argument("--out", default=None, help="the curve folder (default leaderboard/curves/<version>)")
     ins.add_argument("--version", default=None)
     ins.set_defaults(func=_cmd_inspect)
+    pl = sub.add_parser("plan", help="what the learning-curve board still lacks at a checkpoint, its measured "
+                        "cost, and the curves / curves-eval commands that fill it")
+    pl.add_argument("--envs", default=None, help="comma-separated (default the version's)")
+    pl.add_argument("--checkpoint", type=int, default=None,
+                    help="training steps (default the standard budget's, the board's first table)")
+    pl.add_argument("--seeds", type=int, default=3, help="training seeds per row (default 3, the fewest ranked)")
+    pl.add_argument("--all", action="store_true", help="list complete rows too")
+    pl.add_argument("--out", default=None, help="the curve folder (default leaderboard/curves/<version>)")
+    pl.add_argument("--version", default=None)
+    pl.set_defaults(func=_cmd_plan)
     rc = sub.add_parser("recipe", help="recipe probes beside the plain recipe, seed by seed "
                         "(leaderboard/curves/RECIPE.md)")
     rc.add_argument("--base", default=None, help="the plain recipe's curves (default leaderboard/curves/<version>)")

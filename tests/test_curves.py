@@ -283,11 +283,11 @@ def test_a_lock_without_a_pid_is_stale_once_its_writer_had_time(tmp_path):
     os.makedirs(os.path.join(out, "runs"))
     lock = curves._lock_path(out, "k")
     open(lock, "w").close()
-    assert curves._live_holder(lock) == -1 and curves._held_by_other(out, "k")
+    assert curves._live_holder(lock) == -1 and curves.held_by_other(out, "k")
     assert curves._claim(out, "k") is None
     old = os.path.getmtime(lock) - curves.EMPTY_LOCK_GRACE_S - 1
     os.utime(lock, (old, old))
-    assert curves._live_holder(lock) is None and not curves._held_by_other(out, "k")
+    assert curves._live_holder(lock) is None and not curves.held_by_other(out, "k")
     assert curves._claim(out, "k") == lock and open(lock).read() == str(os.getpid())
 
 

@@ -59,7 +59,7 @@ __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "ru
            "fixed_suite", "episode_id", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
            "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
            "largest_shared_checkpoint", "adopt_left_extras", "builtin_baselines", "own_seeds", "merge_hyperparameters",
-           "lockstep_groups"]
+           "lockstep_groups", "pace", "run_paces", "has_state", "held_by_other", "live_statuses"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -379,6 +379,11 @@ def _state_path(out, key):
     return os.path.join(out, "states", f"{key}.pkl")
 
 
+def has_state(out, key):
+    """Whether run ``key`` under ``out`` has a saved training state (it continues from it)."""
+    return os.path.exists(_state_path(out, key))
+
+
 def _save_state(out, key, state, train_wall_s):
     checkpoint.atomic_pickle(_state_path(out, key), {"train_wall_s": float(train_wall_s), "state": state})
 
@@ -409,7 +414,7 @@ def _live_holder(path):
         return None
 
 
-def _held_by_other(out, key):
+def held_by_other(out, key):
     """Whether a live process other than this one holds ``key``'s claim."""
     pid = _live_holder(_lock_path(out, key))
     return pid is not None and pid != os.getpid()
@@ -433,7 +438,7 @@ def _continuation(spec, out):
         if k == key:
             if st.get("complete"):
                 continue
-        elif not (len(theirs) < len(cps) and cps[:len(theirs)] == theirs) or _held_by_other(out, k):
+        elif not (len(theirs) < len(cps) and cps[:len(theirs)] == theirs) or held_by_other(out, k):
             continue
         lineage = lineage or core.training_lineage(spec)
         if core.training_lineage(st["spec"]) != lineage:
@@ -523,25 +528,33 @@ class OutOfTime(Exception):
     reached before the deadline (its state is saved: the run continues from it)."""
 
 
-def _pace(out, spec):
-    """Seconds per training step (evaluation included) measured by the runs of
-    ``spec``'s env and representation under ``out``; before any ran, the fastest
-    of its env's other representations (a lower bound: richer representations
-    cost more); None when its env has no run yet."""
+def run_paces(out):
+    """``{(env, representation): [wall seconds per training step, evaluation
+    included, of each run with a checkpoint done]}`` under ``out`` (the runs that
+    count, :func:`live_statuses`); ``{}`` without runs."""
     if not has_runs(out):
-        return None
-    same, env = [], []
+        return {}
+    paces = {}
     for sp in live_statuses(out).values():
-        if sp["spec"]["env"] != spec["env"]:
-            continue
         done = [str(c) for c in sp.get("checkpoints_done", ())]
         if done:
             last = done[-1]
             wall = sp["train_wall_s"][last] + sum(sp.get("eval_wall_s", {}).get(c, 0.0) for c in done)
-            rate = wall / max(1, sp["steps"][last])
-            (same if sp["spec"]["representation"] == spec["representation"] else env).append(rate)
+            key = (sp["spec"]["env"], sp["spec"]["representation"])
+            paces.setdefault(key, []).append(wall / max(1, sp["steps"][last]))
+    return paces
+
+
+def pace(out, spec):
+    """Seconds per training step (evaluation included) measured by the runs of
+    ``spec``'s env and representation under ``out`` (their median); before any ran,
+    the fastest of its env's other representations (a lower bound: richer
+    representations cost more); None when its env has no run yet."""
+    paces = run_paces(out)
+    same = paces.get((spec["env"], spec["representation"]))
     if same:
         return float(np.median(same))
+    env = [r for (e, _), rates in paces.items() if e == spec["env"] for r in rates]
     return float(min(env)) if env else None
 
 
@@ -676,17 +689,17 @@ def _run_claimed(spec, out, log=print, deadline=None):
     """Run ``spec`` unless it is complete by now ("complete") or another live
     process holds its claim ("claimed"); "done" once run here; "out of time"
     when ``deadline`` stopped it (or left no time to reach its next checkpoint
-    at the pace :func:`_pace` measures under ``out``)."""
+    at the pace :func:`pace` measures under ``out``)."""
     st = _status(out, spec["run_key"])    # another process may have finished it meanwhile
     if st is not None and st.get("complete"):
         return "complete"
     if deadline is not None:
-        pace = _pace(out, spec)
+        pace_s = pace(out, spec)
         have = int(max(st.get("steps", {}).values(), default=0)) if st else 0
         nxt = [c for c in spec["checkpoints"] if c > have]
-        if pace is not None and nxt and time.time() + pace * (nxt[0] - have) > deadline:
+        if pace_s is not None and nxt and time.time() + pace_s * (nxt[0] - have) > deadline:
             log(f"[curves] not started: {spec['env']}/{spec['representation']}/seed{spec['seed']} would reach "
-                f"{nxt[0]} steps in ~{pace * (nxt[0] - have) / 60:.0f} min, "
+                f"{nxt[0]} steps in ~{pace_s * (nxt[0] - have) / 60:.0f} min, "
                 f"{max(0.0, deadline - time.time()) / 60:.0f} min are left")
             return "out of time"
     lock = _claim(out, spec["run_key"])

@@ -1,0 +1,132 @@
+"""`residual-bench plan`: what the curve board lacks at a checkpoint, its measured cost, the commands."""
+
+import os
+
+import pytest
+
+from residual_bench import benchmark
+from residual_bench.cli import main
+from residual_bench.protocol import curves, plan
+
+CP = 100_000
+
+
+def _run(out, key, env, rep, seed, *, done, wall, steps=None, mixture="train-mixed", entry=None,
+         hyper=None, tasks=(), n_seeds=0, state=False, lock_pid=None):
+    """A hand-written curve run: status with ``done`` checkpoints (train wall ``wall`` at the
+    last), episodes at ``CP`` on ``tasks`` x the first ``n_seeds`` evaluation seeds."""
+    steps = steps or {c: c + 100 for c in done}
+    spec = {"env": env, "entry": entry or rep, "representation": rep, "mixture": mixture, "seed": seed,
+            "benchmark_version": "v2", "checkpoints": [25_000, 50_000, CP], "run_key": key,
+            "hyperparameters": hyper or {}, "eval_seeds": [10_000 + i for i in range(5)]}
+    st = {"spec": spec, "checkpoints_done": list(done), "steps": {str(c): s for c, s in steps.items()},
+          "train_wall_s": {str(c): wall * (i + 1) / len(done) for i, c in enumerate(done)},
+          "eval_wall_s": {str(c): 0.0 for c in done}, "policy_sha256": {str(c): "0" * 64 for c in done},
+          "complete": CP in done}
+    curves.write_json(os.path.join(out, "runs", f"{key}.json"), st)
+    rows = [{"benchmark_version": "v2", "env": env, "mixture": mixture, "representation": rep, "seed": seed,
+             "checkpoint": CP, "steps": CP + 100, "task": t, "eval_seed": 10_000 + i, "return_residual": "1.0",
+             "return_expert": "0.0", "diff": "1.0", "run_key": key} for t in tasks for i in range(n_seeds)]
+    curves.write_csv(os.path.join(out, "runs", f"{key}.csv"), curves.EPISODE_COLUMNS, rows)
+    if state:
+        os.makedirs(os.path.join(out, "states"), exist_ok=True)
+        open(os.path.join(out, "states", f"{key}.pkl"), "wb").close()
+    if lock_pid is not None:
+        with open(os.path.join(out, "runs", f"{key}.lock"), "w") as f:
+            f.write(str(lock_pid))
+
+
+@pytest.fixture
+def folder(tmp_path):
+    out = str(tmp_path / "curves")
+    os.makedirs(os.path.join(out, "runs"))
+    every = curves.env_tasks("v2", "hopper", benchmark.protocol("v2").budget("standard").suites)
+    fixed = curves.env_tasks("v2", "hopper", ("eval-fixed",))
+    for s in range(3):       # raw: 3 seeds on every task at 10 episodes, 0.006 s per step
+        _run(out, f"raw{s}", "hopper", "raw", s, done=[25_000, 50_000, CP], wall=600.0,
+             steps={25_000: 25_000, 50_000: 50_000, CP: CP}, tasks=every, n_seeds=10)
+    _run(out, "probe", "hopper", "rg", 0, done=[25_000], wall=300.0, hyper={"sac": {"delta_l2": 1.0}},
+         state=True)           # a recipe probe: not the board's
+    # action_rg: seed 0 at CP on the fixed suite only; seed 1 stopped at 50k with its state
+    _run(out, "arg0", "hopper", "action_rg", 0, done=[25_000, 50_000, CP], wall=1000.0,
+         steps={25_000: 25_000, 50_000: 50_000, CP: CP}, tasks=fixed, n_seeds=5)
+    _run(out, "arg1", "hopper", "action_rg", 1, done=[25_000, 50_000], wall=500.0,
+         steps={25_000: 25_000, 50_000: 50_000}, state=True)
+    _run(out, "argsafe", "hopper", "action_rg", 4, done=[], wall=0.0, mixture="train-safe-mix", state=True)
+    # oracle: seed 0 held by a live process; measured on walker2d only (0.018 s/step, raw there 0.012)
+    _run(out, "orc0", "hopper", "oracle", 0, done=[], wall=0.0, lock_pid=os.getppid())
+    _run(out, "wraw", "walker2d", "raw", 0, done=[CP], wall=1200.0, steps={CP: CP})
+    _run(out, "worc", "walker2d", "oracle", 0, done=[CP], wall=1800.0, steps={CP: CP})
+    # one later evaluation of hopper: 26 s for 13 tasks x 2 seeds = 1 s per paired episode
+    curves.write_json(os.path.join(out, curves.EXTRA_DIR, "gone.json"),
+                      {"run_key": "gone", "evaluations": [{"checkpoint": CP, "tasks": every,
+                                                           "eval_seeds": [10_000, 10_001], "wall_s": 26.0}]})
+    return out, every, fixed
+
+
+def test_plan_says_per_row_which_seeds_are_missing_and_what_they_cost(folder):
+    out, every, fixed = folder
+    items = {it["baseline"]: it for it in plan.board_plan(out, envs=["hopper"])}
+    assert set(items) == set(curves.builtin_baselines())
+    raw, arg, orc, rg = items["raw"], items["action_rg"], items["oracle"], items["rg"]
+    # raw: complete
+    assert (sorted(raw["done"]), raw["new"], raw["short"], raw["train_min"], raw["eval_min"]) == ([0, 1, 2], [], 0, 0.0, 0.0)
+    # action_rg: one to evaluate, one to continue, one new seed (4 is taken by its safe-mix run)
+    need = len(every) * 10
+    assert arg["done"] == [] and arg["evaluate"] == {0: need - len(fixed) * 5}
+    assert arg["continue"] == {1: 50_000} and arg["new"] == [2] and arg["short"] == 3
+    assert arg["train_steps"] == 50_000 + CP
+    assert arg["train_estimate"] == "measured"                      # median of 0.01 and 0.01 s/step
+    assert arg["train_min"] == pytest.approx(0.01 * (50_000 + CP) / 60)
+    assert arg["episodes_missing"] == (need - len(fixed) * 5) * 3   # two trained runs need the rest too
+    assert arg["eval_min"] == pytest.approx(arg["episodes_missing"] * 1.0 / 60)
+    # oracle: seed 0 is running now; 2 new seeds, their pace scaled from walker2d by raw's ratio
+    assert orc["running"] == [0] and orc["new"] == [1, 2] and orc["train_steps"] == 2 * CP
+    assert orc["train_estimate"] == "scaled from walker2d"
+    assert orc["train_min"] == pytest.approx(0.018 * 0.5 * 2 * CP / 60)
+    # rg: only a recipe probe ran (not the board's, its seed is free): 3 new seeds
+    assert rg["continue"] == {} and rg["new"] == [0, 1, 2] and rg["train_estimate"] == "measured"
+    assert rg["train_min"] == pytest.approx(300.0 / 25_100 * 3 * CP / 60)    # a probe still measures the pace
+    # phase: never run anywhere: the env's fastest representation, a lower bound
+    ph = items["phase"]
+    assert ph["new"] == [0, 1, 2] and ph["train_estimate"] == "lower bound"
+    assert ph["train_min"] == pytest.approx(0.006 * 3 * CP / 60)
+
+    cmds = plan.plan_commands([arg, orc, raw], out=out)
+    assert cmds == [
+        f"residual-bench curves --envs hopper --representations action_rg --seeds 1,2 "
+        f"--checkpoints 25000,50000,100000 --out {out}",
+        f"residual-bench curves-eval --episodes 10 --suites eval-fixed,eval-ramp,eval-switch --envs hopper "
+        f"--representations action_rg --checkpoints 100000 --out {out}",
+        f"residual-bench curves --envs hopper --representations oracle --seeds 1,2 "
+        f"--checkpoints 25000,50000,100000 --out {out}",
+        f"residual-bench curves-eval --episodes 10 --suites eval-fixed,eval-ramp,eval-switch --envs hopper "
+        f"--representations oracle --checkpoints 100000 --out {out}"]
+    text = plan.format_plan(list(items.values()))
+    assert "action_rg" in text and "\nhopper    raw " not in text
+    assert "\nhopper    raw " in plan.format_plan(list(items.values()), show_all=True)
+    assert "≈" in text and "≥" in text
+
+
+def test_plan_at_a_longer_checkpoint_and_bad_input(folder):
+    out, _, _ = folder
+    items = {it["baseline"]: it for it in plan.board_plan(out, envs=["hopper"], checkpoint=200_000, seeds=2)}
+    raw, arg = items["raw"], items["action_rg"]
+    # no raw run reaches 200k and none kept its state: two of them train again from zero, longer
+    assert (raw["done"], raw["restart"], raw["new"], raw["short"]) == ([], [0, 1], [], 2)
+    (cmd, _) = plan.plan_commands([raw])
+    assert "--seeds 0,1 --checkpoints 25000,50000,100000,200000" in cmd
+    assert arg["continue"] == {1: 50_000} and arg["restart"] == [0] and arg["train_steps"] == 150_000 + 200_000
+    for kw, bad in (("checkpoint", 0), ("seeds", 0), ("envs", ["cheetah"])):
+        with pytest.raises(ValueError, match=repr(bad[0]) if kw == "envs" else repr(bad)):
+            plan.board_plan(out, **{kw: bad})
+
+
+def test_plan_cli_prints_the_table_and_the_commands(folder, capsys):
+    out, _, _ = folder
+    assert main(["plan", "--out", out, "--envs", "hopper"]) == 0
+    text = capsys.readouterr().out
+    assert "the board at 100000 steps, 3 seeds per row" in text
+    assert f"residual-bench curves --envs hopper --representations action_rg --seeds 1,2" in text
+    with pytest.raises(SystemExit, match="unknown env"):
+        main(["plan", "--out", out, "--envs", "cheetah"])
