@@ -82,6 +82,7 @@ def test_plan_says_per_row_which_seeds_are_missing_and_what_they_cost(folder):
     assert arg["eval_min"] == pytest.approx(arg["episodes_missing"] * 1.0 / 60)
     # oracle: seed 0 is running now; 2 new seeds, their pace scaled from walker2d by raw's ratio
     assert orc["running"] == [0] and orc["new"] == [1, 2] and orc["train_steps"] == 2 * CP
+    assert orc["episodes_missing"] == (need - len(fixed) * 5) * 3    # the running seed is evaluated after
     assert orc["train_estimate"] == "scaled from walker2d"
     assert orc["train_min"] == pytest.approx(0.018 * 0.5 * 2 * CP / 60)
     # rg: only a recipe probe ran (not the board's, its seed is free): 3 new seeds

@@ -108,8 +108,8 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
     ``train_steps`` (steps still to train), ``train_min`` / ``eval_min`` (None:
     unknown), ``train_estimate`` (how the pace was had: "measured", "scaled from
     ENV", "lower bound" or "unknown"; see :func:`_train_pace`) and
-    ``episodes_missing`` (paired episodes still to evaluate, planned runs included:
-    they evaluate the fixed suite while training)."""
+    ``episodes_missing`` (paired episodes still to evaluate, planned and running
+    runs included: they evaluate the fixed suite while training)."""
     version = benchmark.normalize_version(version)
     P = benchmark.protocol(version)
     std = P.budget("standard")
@@ -177,7 +177,7 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
             item["short"] = max(0, seeds - len(item["done"]))
             item["train_steps"] = (sum(checkpoint - s for s in item["continue"].values())
                                    + checkpoint * (len(item["restart"]) + len(item["new"])))
-            trained = len(item["continue"]) + len(item["restart"]) + len(item["new"])
+            trained = len(item["continue"]) + len(item["restart"]) + len(item["new"]) + len(item["running"])
             item["episodes_missing"] = (sum(item["evaluate"].values())
                                         + trained * (len(need) - while_training))
             rate, how = _train_pace(paces, env, representation)
@@ -194,7 +194,7 @@ def plan_commands(items, *, out=None, version=None) -> list[str]:
     """The ``residual-bench`` commands that fill the gaps of ``items``
     (:func:`board_plan`): per (env, baseline) one ``curves`` command for the seeds
     to continue, restart or start, then one ``curves-eval`` for every seed short of
-    episodes (those just trained included)."""
+    episodes (those just trained and those running now included: run it after them)."""
     version = benchmark.normalize_version(version)
     std = benchmark.protocol(version).budget("standard")
     tail = (f" --out {out}" if out else "") + (f" --version {version}" if version != benchmark.default_version()
@@ -206,7 +206,7 @@ def plan_commands(items, *, out=None, version=None) -> list[str]:
             cmds.append(f"residual-bench curves --envs {it['env']} --representations {it['baseline']} "
                         f"--seeds {','.join(map(str, train))} "
                         f"--checkpoints {','.join(map(str, _checkpoints_to(it['checkpoint'])))}" + tail)
-        if train or it["evaluate"]:
+        if train or it["evaluate"] or it["running"]:
             cmds.append(f"residual-bench curves-eval --episodes {std.eval_episodes} "
                         f"--suites {','.join(std.suites)} --envs {it['env']} "
                         f"--representations {it['baseline']} --checkpoints {it['checkpoint']}" + tail)
