@@ -6,13 +6,13 @@ import pytest
 
 from residual_bench import benchmark
 from residual_bench.cli import main
-from residual_bench.protocol import curves, plan
+from residual_bench.protocol import curves, plan, platform
 
 CP = 100_000
 
 
 def _run(out, key, env, rep, seed, *, done, wall, steps=None, mixture="train-mixed", entry=None,
-         hyper=None, tasks=(), n_seeds=0, state=False, lock_pid=None):
+         hyper=None, tasks=(), n_seeds=0, state=False, lock_pid=None, here=False):
     """A hand-written curve run: status with ``done`` checkpoints (train wall ``wall`` at the
     last), episodes at ``CP`` on ``tasks`` x the first ``n_seeds`` evaluation seeds."""
     steps = steps or {c: c + 100 for c in done}
@@ -23,6 +23,8 @@ def _run(out, key, env, rep, seed, *, done, wall, steps=None, mixture="train-mix
           "train_wall_s": {str(c): wall * (i + 1) / len(done) for i, c in enumerate(done)},
           "eval_wall_s": {str(c): 0.0 for c in done}, "policy_sha256": {str(c): "0" * 64 for c in done},
           "complete": CP in done}
+    if here:
+        st["platform"] = {str(c): platform.signature() for c in done}
     curves.write_json(os.path.join(out, "runs", f"{key}.json"), st)
     rows = [{"benchmark_version": "v2", "env": env, "mixture": mixture, "representation": rep, "seed": seed,
              "checkpoint": CP, "steps": CP + 100, "task": t, "eval_seed": 10_000 + i, "return_residual": "1.0",
@@ -53,6 +55,9 @@ def folder(tmp_path):
     _run(out, "arg1", "hopper", "action_rg", 1, done=[25_000, 50_000], wall=500.0,
          steps={25_000: 25_000, 50_000: 50_000}, state=True)
     _run(out, "argsafe", "hopper", "action_rg", 4, done=[], wall=0.0, mixture="train-safe-mix", state=True)
+    # phase_rg: two runs made elsewhere at 0.03 s/step, one here at 0.015: the pace is this platform's
+    for s, (wall, here) in enumerate(((3000.0, False), (3000.0, False), (1500.0, True))):
+        _run(out, f"prg{s}", "hopper", "phase_rg", s, done=[CP], wall=wall, steps={CP: CP}, here=here)
     # oracle: seed 0 held by a live process; measured on walker2d only (0.018 s/step, raw there 0.012)
     _run(out, "orc0", "hopper", "oracle", 0, done=[], wall=0.0, lock_pid=os.getppid())
     _run(out, "wraw", "walker2d", "raw", 0, done=[CP], wall=1200.0, steps={CP: CP})
@@ -88,6 +93,9 @@ def test_plan_says_per_row_which_seeds_are_missing_and_what_they_cost(folder):
     # rg: only a recipe probe ran (not the board's, its seed is free): 3 new seeds
     assert rg["continue"] == {} and rg["new"] == [0, 1, 2] and rg["train_estimate"] == "measured"
     assert rg["train_min"] == pytest.approx(300.0 / 25_100 * 3 * CP / 60)    # a probe still measures the pace
+    assert items["phase_rg"]["train_steps"] == 0
+    assert curves.run_paces(out)[("hopper", "phase_rg")] == [pytest.approx(0.015)]
+    assert curves.pace(out, {"env": "hopper", "representation": "phase_rg"}) == pytest.approx(0.015)
     # phase: never run anywhere: the env's fastest representation, a lower bound
     ph = items["phase"]
     assert ph["new"] == [0, 1, 2] and ph["train_estimate"] == "lower bound"

@@ -531,18 +531,22 @@ class OutOfTime(Exception):
 def run_paces(out):
     """``{(env, representation): [wall seconds per training step, evaluation
     included, of each run with a checkpoint done]}`` under ``out`` (the runs that
-    count, :func:`live_statuses`); ``{}`` without runs."""
+    count, :func:`live_statuses`); where some of a setting's runs made their last
+    checkpoint on this platform, only theirs (another CPU, or older code, trains at
+    another pace); ``{}`` without runs."""
     if not has_runs(out):
         return {}
+    here = platform.signature()
     paces = {}
     for sp in live_statuses(out).values():
         done = [str(c) for c in sp.get("checkpoints_done", ())]
         if done:
             last = done[-1]
             wall = sp["train_wall_s"][last] + sum(sp.get("eval_wall_s", {}).get(c, 0.0) for c in done)
+            made_here = platform.difference(sp.get("platform", {}).get(last), here) is None
             key = (sp["spec"]["env"], sp["spec"]["representation"])
-            paces.setdefault(key, []).append(wall / max(1, sp["steps"][last]))
-    return paces
+            paces.setdefault(key, ([], []))[0 if made_here else 1].append(wall / max(1, sp["steps"][last]))
+    return {k: here_rates or other for k, (here_rates, other) in paces.items()}
 
 
 def pace(out, spec):
