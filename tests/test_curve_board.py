@@ -229,3 +229,71 @@ def test_the_default_board_adds_a_longer_budget_where_an_env_ranks_two_entries_o
     render_board(board / "entries", board / "at50k", curves_dir=out, curve_checkpoints=[50000])
     assert ("A shorter budget than the standard 100000 steps: the same runs earlier in training. Compare"
             in (board / "at50k" / "README.md").read_text())
+
+
+def _standard_entry(name, per_env, seeds=(0, 1, 2), budget="standard"):
+    """A board entry written the way ``submit`` writes one: runs recorded in a results
+    store, then ``build_entry``; ``per_env`` = {env: (tasks, diff per seed)}."""
+    import dataclasses
+
+    from residual_bench._resources import data_dir
+    from residual_bench.protocol import submission
+    from residual_bench.protocol.board.entry import build_entry
+    from residual_bench.protocol.store import ResultsStore
+
+    man = submission.load_manifest(data_dir("agents") / "baselines" / "raw")
+    man = submission.adapt_manifest(man, budget, list(per_env), ["train-mixed"], seeds=list(seeds), version="v2")
+    man = dataclasses.replace(man, name=name)
+    with ResultsStore(":memory:") as store:
+        for env, (tasks, diff) in per_env.items():
+            for s in seeds:
+                store.record_run({"entry": name, "env": env, "mixture": "train-mixed", "representation": "raw",
+                                  "seed": s, "budget": budget, "benchmark_version": "v2", "code_version": None,
+                                  "identity": {}, "privileged_used": False},
+                                 [{"task": t, "eval_seed": 10000 + i, "return_residual": 1000.0 + diff(s, j),
+                                   "return_expert": 1000.0} for j, t in enumerate(tasks) for i in range(2)])
+        return build_entry(store, man, date="2026-12-21")
+
+
+def test_a_submitted_entry_at_the_standard_budget_ranks_in_the_curve_tables_of_its_envs(tmp_path, curves_dir):
+    """A third party's entry trained the standard budget's 100k steps is ranked beside the
+    built-in baselines' curve runs at 100k, one row per env (its headline over that env's
+    cells), and not shown again in a group of its own; a smoke entry keeps its own group."""
+    import json
+
+    from residual_bench.protocol.board.curve_board import submitted_entries
+
+    wt = ("walker2d/clean-v2", "walker2d/mismatch-v2")
+    mine = _standard_entry("mine", {"hopper": (TASKS, lambda s, j: 400.0 + 10 * s + j),
+                                    "walker2d": (wt, lambda s, j: -300.0 - s)})
+    clash = _standard_entry("raw", {"hopper": (TASKS, lambda s, j: -5.0 + s)})
+    smoke = _standard_entry("smk", {"hopper": (TASKS, lambda s, j: 1.0)}, budget="smoke")
+    board = curves_dir.parent.parent
+    (board / "entries").mkdir()
+    for e in (mine, clash, smoke):
+        (board / "entries" / f"{e['manifest']['name']}.json").write_text(json.dumps(e))
+    # the hopper row is what an entry of hopper's cells alone would be
+    hop_only = _standard_entry("mine", {"hopper": (TASKS, lambda s, j: 400.0 + 10 * s + j)})
+    (sub_h, sub_w) = [e for e in submitted_entries([mine], 100000, "v2")]
+    assert (sub_h["env"], sub_w["env"]) == ("hopper", "walker2d")
+    for k in ("headline", "per_env", "per_regime", "groups", "n_runs", "train_seeds", "tasks"):
+        assert sub_h["aggregates"][k] == hop_only["aggregates"][k], k
+    assert sub_h["n_episodes"] == hop_only["n_episodes"] == 3 * 2 * 2
+    assert sub_h["manifest"]["budget"] == "curve-100000" and sub_h["run_ids"] == mine["run_ids"]
+    assert submitted_entries([smoke], 100000, "v2") == [] and submitted_entries([mine], 50000, "v2") == []
+
+    render_board(board / "entries", board, curves_dir=curves_dir)
+    md = (board / "README.md").read_text()
+    rows = parse_board(md)
+    hop = [(r["section"], r["rank"], r["name"]) for r in rows if r["scope"] == "hopper"]
+    assert hop[:3] == [("ranked", 1, "mine"), ("ranked", 2, "action_rg"), ("ranked", 3, "raw")]
+    assert ("ranked", 4, "raw (entry)") in hop
+    walker = {r["name"]: r for r in rows if r["scope"] == "walker2d"}
+    assert walker["mine"]["section"] == "ranked" and walker["mine"]["per_env"] == {"walker2d": pytest.approx(-301.0)}
+    assert [r["budget"] for r in rows if r["name"] in ("mine", "raw (entry)")] == ["curve-100000"] * 3
+    assert not any(r["budget"] == "standard" for r in rows)               # not shown twice
+    assert [r["name"] for r in rows if r["budget"] == "smoke"] == ["smk"]
+    assert "[mine](entries/mine.json)" in md and "[raw (entry)](entries/raw.json)" in md
+    assert "ranked beside the baselines, one row per env on that env's cells: mine, raw (entry)." in md
+    assert "raw" not in next(g for g in curve_groups(curves_dir, version="v2", entries=[clash])
+                             if g.scope == "hopper").missing

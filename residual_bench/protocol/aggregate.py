@@ -66,6 +66,8 @@ __all__ = [
     "task_sort_key",
     "aggregate",
     "headline_matrices",
+    "group_summaries",
+    "restrict_to_env",
     "jsonable",
 ]
 
@@ -267,8 +269,6 @@ def aggregate(store, entry: str, *, run_ids=None, budget: str | None = None,
         return task_sort_key(task), env, rep, mix
 
     out_groups = []
-    cells_by_env = defaultdict(lambda: ([], []))
-    cells_by_regime = defaultdict(lambda: ([], []))
     for key in sorted(groups, key=group_key):
         env, task, rep, mix = key
         rows = sorted(groups[key])
@@ -291,26 +291,8 @@ def aggregate(store, entry: str, *, run_ids=None, budget: str | None = None,
             r_clean=r_clean.get(task_env), r_task=r_task, floor=floor,
             normalization=normalization, seeds=seeds,
             run_diffs=diffs.tolist(), run_normalized=normed.tolist()))
-        for d, z in zip(diffs, normed):
-            cells_by_env[env][0].append(d)
-            cells_by_env[env][1].append(z)
-            cells_by_regime[regime][0].append(d)
-            cells_by_regime[regime][1].append(z)
 
-    # Headline: rows = training seeds present in every column.
-    head = None
-    _, scores, raw, dropped = headline_matrices(out_groups)
-    if scores is not None:
-        head = stats.headline(scores, raw, n_boot=n_boot, seed=seed).to_dict()
-
-    def summary(cells):
-        d, z = cells
-        return {"n_cells": len(d), "mean_diff": _mean(d), "mean_normalized": _mean(z)}
-
-    per_env = {env: summary(cells_by_env[env])
-               for env in sorted(cells_by_env, key=env_sort_key)}
-    per_regime = {reg: summary(cells_by_regime[reg])
-                  for reg in REGIMES if reg in cells_by_regime}
+    summary = group_summaries(out_groups, n_boot=n_boot, seed=seed)
 
     expert = {}
     for task, r in sorted(r_expert.items(), key=lambda kv: task_sort_key(kv[0])):
@@ -332,9 +314,56 @@ def aggregate(store, entry: str, *, run_ids=None, budget: str | None = None,
         "train_seeds": sorted({ep["seed"] for ep in runs.values()}),
         "expert": expert,
         "groups": out_groups,
-        "headline": head,
-        "headline_dropped_seeds": dropped,
-        "per_env": per_env,
-        "per_regime": per_regime,
+        **summary,
     }
     return jsonable(result)
+
+
+def group_summaries(groups, *, n_boot: int = 2000, seed: int = 0) -> dict:
+    """``{"headline", "headline_dropped_seeds", "per_env", "per_regime"}`` of an
+    aggregate's cell-groups (see :func:`aggregate`): the headline over the training
+    seeds present in every group (None without one), the mean diff and normalized
+    diff over the (run, task) cells of each env and regime."""
+    head = None
+    _, scores, raw, dropped = headline_matrices(groups)
+    if scores is not None:
+        head = stats.headline(scores, raw, n_boot=n_boot, seed=seed).to_dict()
+    cells_by_env = defaultdict(lambda: ([], []))
+    cells_by_regime = defaultdict(lambda: ([], []))
+    for g in groups:
+        for d, z in zip(g["run_diffs"], g["run_normalized"]):
+            for cells in (cells_by_env[g["env"]], cells_by_regime[g["regime"]]):
+                cells[0].append(d)
+                cells[1].append(z)
+
+    def summary(cells):
+        d, z = cells
+        return {"n_cells": len(d), "mean_diff": _mean(d), "mean_normalized": _mean(z)}
+
+    return {"headline": head, "headline_dropped_seeds": dropped,
+            "per_env": {env: summary(cells_by_env[env]) for env in sorted(cells_by_env, key=env_sort_key)},
+            "per_regime": {reg: summary(cells_by_regime[reg]) for reg in REGIMES if reg in cells_by_regime}}
+
+
+def restrict_to_env(agg: dict, env: str, *, n_boot: int = 2000, seed: int = 0) -> dict:
+    """An :func:`aggregate` result restricted to the cell-groups of ``env``: its
+    groups, tasks, expert returns and training seeds there, ``n_runs`` the runs
+    with a cell there (one per representation, mixture and seed), ``n_episodes``
+    the entry's episodes in proportion to its (run, task) cells there (exact for a
+    complete entry: every run has the same episodes per task), and the headline and
+    per-env / per-regime means recomputed over them (:func:`group_summaries`; the
+    same numbers as an entry of that env alone)."""
+    groups = [g for g in agg["groups"] if g["env"] == env]
+    if not groups:
+        raise ValueError(f"no cell of env {env!r} in the aggregate; its envs: {agg.get('envs')}")
+    cells = lambda gs: sum(len(g["seeds"]) for g in gs)  # noqa: E731
+    runs = {(g["representation"], g["mixture"], s) for g in groups for s in g["seeds"]}
+    tasks = {g["task"] for g in groups}
+    return jsonable({
+        **agg, "n_runs": len(runs), "n_episodes": round(agg["n_episodes"] * cells(groups) / cells(agg["groups"])),
+        "envs": [env], "tasks": [t for t in agg["tasks"] if t in tasks],
+        "representations": sorted({g["representation"] for g in groups}),
+        "mixtures": sorted({g["mixture"] for g in groups}),
+        "train_seeds": sorted({s for g in groups for s in g["seeds"]}),
+        "expert": {k: v for k, v in agg.get("expert", {}).items() if k == env},
+        "groups": groups, **group_summaries(groups, n_boot=n_boot, seed=seed)})

@@ -25,6 +25,8 @@ a training run of ``C`` steps (it stops at the first episode boundary at or afte
   privileged runs -- measured, the run file's ``privileged_used`` -- shown apart);
 * **missing**: the built-in baselines with no run at ``C`` on the env, named under
   the group, so the board says what is still to train.
+* **submitted entries**: board entries whose budget trains ``C`` steps (``standard``
+  at 100k) join the groups at ``C``, one row per env (:func:`submitted_entries`).
 * **checkpoints**: by default the standard budget's (100k on v2), then every larger
   checkpoint of the runs at which an env *ranks* at least :data:`MIN_LONGER_RANKED`
   entries on the tasks of its standard table (its ranked rows' headline cells) --
@@ -44,12 +46,12 @@ from __future__ import annotations
 from residual_bench import benchmark
 from residual_bench._resources import data_dir
 
-from ..aggregate import aggregate, env_sort_key
+from ..aggregate import aggregate, env_sort_key, restrict_to_env
 from ..store import ResultsStore
 from .ranking import BoardGroup, board_groups, headline_cells
 
 __all__ = ["CURVE_BUDGET_PREFIX", "MIN_LONGER_RANKED", "curve_budget", "default_checkpoints", "curve_entries",
-           "curve_groups"]
+           "curve_groups", "joins_curve_board", "submitted_entries"]
 
 CURVE_BUDGET_PREFIX = "curve-"
 #: a checkpoint beyond the standard budget's is on the default board for an env
@@ -165,17 +167,53 @@ def _entries(curves_dir, live, checkpoint, version, link, declared):
     return out
 
 
+def joins_curve_board(data: dict, checkpoint: int, version: str) -> bool:
+    """Whether board entry ``data`` (``leaderboard/entries``) is ranked in the curve
+    tables at ``checkpoint``: an entry of ``version`` whose budget trains exactly
+    ``checkpoint`` steps (``standard``'s 100k) -- the same training steps, recipe
+    defaults, evaluation seeds and tasks as the curve runs there."""
+    budgets = benchmark.protocol(version).budgets
+    b = budgets.get(data["manifest"]["budget"])
+    return (data["benchmark_version"] == version and b is not None
+            and int(b.train_steps) == int(checkpoint))
+
+
+def submitted_entries(entries, checkpoint: int, version: str) -> list[dict]:
+    """The board entries among ``entries`` that join the curve tables at ``checkpoint``
+    (:func:`joins_curve_board`), one per (entry, env) it has cells on: its
+    aggregates restricted to that env (``aggregate.restrict_to_env``: the headline
+    recomputed over that env's cells), budget ``curve-<checkpoint>``, ``env`` set,
+    ``baseline`` None (not a built-in curve run), ``submitted`` True; everything
+    else -- name, kind, run ids, privilege, date, link to its file -- its own."""
+    out = []
+    for data in entries:
+        if not joins_curve_board(data, checkpoint, version):
+            continue
+        agg = data["aggregates"]
+        for env in sorted({g["env"] for g in agg["groups"]}, key=env_sort_key):
+            sub = restrict_to_env(agg, env)
+            out.append(dict(data, aggregates=sub, n_episodes=sub["n_episodes"], env=env, baseline=None,
+                            submitted=True,
+                            manifest=dict(data["manifest"], budget=curve_budget(checkpoint))))
+    return out
+
+
 def _ranked_cells(g: BoardGroup) -> list[frozenset]:
     return [headline_cells(g.entries[r["name"]]) for r in g.sections["ranked"]]
 
 
-def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None) -> list[BoardGroup]:
+def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None, entries=()) -> list[BoardGroup]:
     """One :class:`BoardGroup` per (checkpoint, env) with curve runs there, the
     standard budget's checkpoint first, then by training steps, envs in the
     benchmark's order; each names the built-in baselines still missing on its env
     (``missing``). ``checkpoints`` None: the standard budget's, and the larger ones
     where an env ranks at least :data:`MIN_LONGER_RANKED` entries on the tasks of its
-    standard table (only those envs' groups; see the module doc). No runs: ``[]``."""
+    standard table (only those envs' groups; see the module doc). No runs: ``[]``.
+
+    ``entries`` (board entries, e.g. ``leaderboard/entries``): those whose budget
+    trains a checkpoint's steps join that checkpoint's groups, one row per env
+    (:func:`submitted_entries`), ranked beside the built-in baselines by the same
+    rules; one named like a curve entry of its env gets `` (entry)`` appended."""
     version = benchmark.normalize_version(version)
     from ..curves import builtin_baselines, has_runs
 
@@ -186,12 +224,18 @@ def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None) -> li
     live, declared = _live_runs(curves_dir), {}
 
     def at(cp):
-        entries = _entries(curves_dir, live, cp, version, link, declared)
+        found = _entries(curves_dir, live, cp, version, link, declared)
+        names = {(e["env"], e["entry"]) for e in found}
+        for e in submitted_entries(entries, cp, version):
+            if (e["env"], e["manifest"]["name"]) in names:
+                e = dict(e, file=e["manifest"]["name"],
+                         manifest=dict(e["manifest"], name=e["manifest"]["name"] + " (entry)"))
+            found.append(e)
         out = []
-        for env in sorted({e["env"] for e in entries}, key=env_sort_key):
-            mine = [e for e in entries if e["env"] == env]
+        for env in sorted({e["env"] for e in found}, key=env_sort_key):
+            mine = [e for e in found if e["env"] == env]
             (g,) = board_groups(mine, default_version=version)
-            trained = {e["baseline"] for e in mine}
+            trained = {e["baseline"] for e in mine if e["baseline"] is not None}
             g.scope = env
             g.missing = [b for b in baselines if b not in trained]
             out.append(g)

@@ -138,6 +138,7 @@ def entry_row(data: dict) -> dict:
         "per_regime": {k: v.get("mean_diff") for k, v in agg["per_regime"].items()},
         "date": data["date"],
         "link": data.get("link"),
+        "file": data.get("file") or m["name"],
         "rank": None,
         "gap": None,
         "vs_ref": None,

@@ -39,9 +39,17 @@ import os
 import re
 from pathlib import Path
 
+from residual_bench import benchmark
+
 from ..aggregate import REGIMES
 from . import plots
-from .curve_board import CURVE_BUDGET_PREFIX, MIN_LONGER_RANKED, curve_groups, default_checkpoints
+from .curve_board import (
+    CURVE_BUDGET_PREFIX,
+    MIN_LONGER_RANKED,
+    curve_groups,
+    default_checkpoints,
+    joins_curve_board,
+)
 from .entry import atomic_write, read_entries
 from .ranking import (
     MIN_RANKED_SEEDS,
@@ -110,7 +118,7 @@ def _columns(envs, ranked: bool, reference: str | None = None) -> list[str]:
 
 def _cells(r, envs, ranked: bool, entries_link: str, reference: str | None = None) -> list[list]:
     """One table row as span lists, in :func:`_columns` order."""
-    entry = [("link", r["name"], r.get("link") or f"{entries_link}/{r['name']}.json")]
+    entry = [("link", r["name"], r.get("link") or f"{entries_link}/{r.get('file') or r['name']}.json")]
     if r["provisional"]:
         entry += [" ", ("badge", _BADGE)]
     c = {"Rank": str(r["rank"]), "Entry": entry, "Budget": budget_label(r["budget"]),
@@ -151,6 +159,12 @@ def _curve_note(g: BoardGroup) -> list:
         "not in the headline. Verify a row with ", ("code", f"residual-bench verify {row}"),
         " (its runs at this checkpoint; ", ("code", "--all"), " for every episode), all of them with ",
         ("code", "residual-bench curves --verify N"), "."], None)]
+    submitted = sorted(n for n, e in g.entries.items() if e.get("submitted"))
+    if submitted:
+        blocks.append(("p", [
+            "Submitted entries trained for the same steps (their budget's) are ranked beside the "
+            "baselines, one row per env on that env's cells: " + ", ".join(submitted) + ". Verify one "
+            "with ", ("code", "residual-bench verify NAME"), "."], None))
     if steps not in standard:
         longer = int(steps) > max(int(c) for c in standard)
         blocks.append(("p", [
@@ -374,12 +388,16 @@ def render_board(entries_dir, out_dir, *, default_version: str | None = None, cu
     entries = read_entries(entries_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    groups = board_groups(entries, default_version)
-    curve_plots = []
+    curve_plots, cgroups = [], []
     if curves_dir is not None:
         cgroups = curve_groups(curves_dir, curve_checkpoints, version=default_version,
-                               link=_rel(Path(curves_dir) / "summary.csv", out_dir))
-        groups = cgroups + groups
+                               link=_rel(Path(curves_dir) / "summary.csv", out_dir), entries=entries)
+        # an entry ranked in the curve tables is not shown again in a group of its own
+        version = benchmark.normalize_version(default_version)
+        cps = {int(g.budget[len(CURVE_BUDGET_PREFIX):]) for g in cgroups}
+        entries = [e for e in entries if not any(joins_curve_board(e, cp, version) for cp in cps)]
+    groups = cgroups + board_groups(entries, default_version)
+    if curves_dir is not None:
         curve_plots = [_rel(Path(curves_dir) / f"curve_{env}.png", out_dir)
                        for env in dict.fromkeys(g.scope for g in cgroups)
                        if (Path(curves_dir) / f"curve_{env}.png").is_file()]
