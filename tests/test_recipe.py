@@ -37,7 +37,8 @@ def test_each_probe_run_is_compared_with_the_plain_run_of_its_seed(folders):
     assert got[(0, 100)]["tasks"]["hopper/ramp-mismatch-v2"] == pytest.approx(30.0)
     assert [u["seed"] for u in result["unpaired"]] == [2]
     md = (folders / "RECIPE.md").read_text()
-    assert "| v2-probe-l2 | `{\"sac\": {\"delta_l2\": 1.0}}` | hopper | oracle (train-mixed) | 100 | 2 | +10 |" in md
+    assert "| v2-probe-l2 | `{\"sac\": {\"delta_l2\": 1.0}}` | hopper | oracle (train-mixed) | 100 | 2 | +10 | [-244, +264] |" in md
+    assert "| hopper | oracle (train-mixed) | 200 | 1 | -50 | — |" in md        # one seed: no interval
     assert "s0 +30*, s1 -10*" in md             # no platform recorded: flagged
     assert "v2-probe-l2: hopper/train-mixed/oracle seed 2" in md
     assert "v2-more-plain" not in md            # a folder of the plain recipe is no probe

@@ -28,7 +28,7 @@ import os
 
 import numpy as np
 
-from residual_bench.protocol import curves, platform
+from residual_bench.protocol import curves, platform, stats
 
 __all__ = ["compare", "render", "write_recipe", "probe_folders"]
 
@@ -155,11 +155,12 @@ def render(result, base):
              "hyperparameters the probe's contain, the version's own recipe where it has none; 'change' is what "
              "the probe adds) of the same env, mixture, representation and training seed; delta = probe's mean paired "
              "diff minus the plain run's, on the fixed suite (same tasks and evaluation seeds). One training "
-             "seed is one paired comparison: a mean delta over 1-2 seeds is a hint, not evidence. A pair made "
+             "seed is one paired comparison: a mean delta over 1-2 seeds is a hint, not evidence, and the 95% "
+             "interval over seeds (Student t over the per-seed deltas) says how far from one. A pair made "
              "on two platforms (marked *) trains differently even without the change.", "",
              "## Mean delta over paired seeds", "",
-             "| probe | change | env | representation | checkpoint | seeds | mean delta | per seed |",
-             "| --- | --- | --- | --- | ---: | ---: | ---: | --- |"]
+             "| probe | change | env | representation | checkpoint | seeds | mean delta | 95% CI over seeds | per seed |",
+             "| --- | --- | --- | --- | ---: | ---: | ---: | ---: | --- |"]
     groups = {}
     for p in pairs:
         k = (p["probe"], json.dumps(p["hyperparameters"], sort_keys=True), p["env"], p["mixture"],
@@ -168,8 +169,10 @@ def render(result, base):
     for (probe, hp, env, mix, rep, cp), ps in sorted(groups.items()):
         per = ", ".join(f"s{p['seed']} {p['delta']:+.0f}{'*' if p['platform'] else ''}"
                         for p in sorted(ps, key=lambda p: p["seed"]))
+        summ = stats.summarize([p["delta"] for p in ps])
+        ci = "—" if len(ps) < 2 else f"[{summ.ci95_low:+.0f}, {summ.ci95_high:+.0f}]"
         lines.append(f"| {probe} | `{hp}` | {env} | {rep} ({mix}) | {cp} | {len(ps)} | "
-                     f"{np.mean([p['delta'] for p in ps]):+.0f} | {per} |")
+                     f"{summ.mean:+.0f} | {ci} | {per} |")
     lines += ["", "## Per seed and task", "",
               "| probe | env | representation | seed | checkpoint | probe diff | plain diff | delta | delta per task |",
               "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | --- |"]
