@@ -133,6 +133,7 @@ def test_the_board_shows_the_curve_groups_first_and_parses_back(tmp_path, curves
         ("hopper", "curve-100000", "few_seeds", None, "phase_rg")]
     assert rows[-1]["scope"] == "walker2d" and rows[-1]["n_seeds"] == 1
     assert "Not trained to 100000 steps on hopper yet: action_moments" in md
+    assert "(`residual-bench plan --envs hopper --checkpoint 100000` gives the commands" in md
     assert "Paired episodes per (run, task): 1–2." in md      # raw has 2 per cell, the others 1
     assert "](curves/v2/summary.csv)" in md and "![curve_hopper](curves/v2/curve_hopper.png)" in md
     assert (board / "heatmap_hopper.png").is_file() and (board / "index.html").is_file()

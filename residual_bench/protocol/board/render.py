@@ -180,7 +180,9 @@ def _curve_note(g: BoardGroup) -> list:
         blocks.append(("p", [f"Paired episodes per (run, task): {span}."], None))
     if g.missing:
         blocks.append(("p", [f"Not trained to {steps} steps on {g.scope} yet: "
-                             + ", ".join(g.missing) + "."], None))
+                             + ", ".join(g.missing) + " (", ("code", f"residual-bench plan --envs {g.scope} "
+                                                                  f"--checkpoint {steps}"),
+                             " gives the commands and their cost at the paces measured so far)."], None))
     return blocks
 
 
