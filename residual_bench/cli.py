@@ -275,10 +275,15 @@ def _cmd_plan(args):
     print(f"the board at {items[0]['checkpoint'] if items else args.checkpoint} steps, {args.seeds} seeds per "
           f"row, from {out}:")
     print(plan.format_plan(items, show_all=args.all))
-    cmds = plan.plan_commands(items, out=args.out, version=args.version)
-    if cmds:
-        print("\nto fill it (one per core; each command resumes where it stopped):")
-        print("\n".join(cmds))
+    try:
+        queues = plan.plan_commands(items, out=args.out, version=args.version, cores=args.cores)
+    except ValueError as exc:
+        raise SystemExit(f"plan: {exc}")
+    if any(queues):
+        print(f"\nto fill it, one queue per core ({args.cores}; each command resumes where it stopped):")
+        for k, q in enumerate(queues):
+            if q:
+                print(f"# core {k}\n" + "\n".join(q))
     return 0
 
 
@@ -467,6 +472,8 @@ def build_parser():
                     help="training steps (default the standard budget's, the board's first table)")
     pl.add_argument("--seeds", type=int, default=3, help="training seeds per row (default 3, the fewest ranked)")
     pl.add_argument("--all", action="store_true", help="list complete rows too")
+    pl.add_argument("--cores", type=int, default=1, help="deal the commands out to this many queues, balanced by "
+                    "estimated minutes (default 1)")
     pl.add_argument("--out", default=None, help="the curve folder (default leaderboard/curves/<version>)")
     pl.add_argument("--version", default=None)
     pl.set_defaults(func=_cmd_plan)

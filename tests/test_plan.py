@@ -111,6 +111,13 @@ def test_plan_says_per_row_which_seeds_are_missing_and_what_they_cost(folder):
         f"--checkpoints 25000,50000,100000 --out {out}",
         f"residual-bench curves-eval --episodes 10 --suites eval-fixed,eval-ramp,eval-switch --envs hopper "
         f"--representations oracle --checkpoints 100000 --out {out}"]
+    # two queues: the oracle's 2 runs (~30 min) on one core, action_rg's (~25 min + evaluation) on the other
+    q0, q1 = plan.plan_commands([arg, orc, raw], out=out, cores=2)
+    assert {tuple(q0), tuple(q1)} == {tuple(cmds[:2]), tuple(cmds[2:])}
+    assert sum(plan.plan_commands(list(items.values()), cores=3), []) != [] and \
+        sorted(sum(plan.plan_commands(list(items.values()), cores=3), [])) == sorted(plan.plan_commands(list(items.values())))
+    with pytest.raises(ValueError, match="cores must be a positive int, got 0"):
+        plan.plan_commands([arg], cores=0)
     text = plan.format_plan(list(items.values()))
     assert "action_rg" in text and "\nhopper    raw " not in text
     assert "\nhopper    raw " in plan.format_plan(list(items.values()), show_all=True)
@@ -137,5 +144,8 @@ def test_plan_cli_prints_the_table_and_the_commands(folder, capsys):
     text = capsys.readouterr().out
     assert "the board at 100000 steps, 3 seeds per row" in text
     assert f"residual-bench curves --envs hopper --representations action_rg --seeds 1,2" in text
+    assert "# core 0" in text
+    assert main(["plan", "--out", out, "--envs", "hopper", "--cores", "2"]) == 0
+    assert "# core 1" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="unknown env"):
         main(["plan", "--out", out, "--envs", "cheetah"])

@@ -190,27 +190,54 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
     return out_rows
 
 
-def plan_commands(items, *, out=None, version=None) -> list[str]:
+def _item_commands(it, std, tail) -> list[str]:
+    """One row's commands: ``curves`` for its seeds to continue, restart or start,
+    then ``curves-eval`` when any seed of it is short of episodes."""
+    cmds = []
+    train = sorted(set(it["continue"]) | set(it["restart"]) | set(it["new"]))
+    if train:
+        cmds.append(f"residual-bench curves --envs {it['env']} --representations {it['baseline']} "
+                    f"--seeds {','.join(map(str, train))} "
+                    f"--checkpoints {','.join(map(str, _checkpoints_to(it['checkpoint'])))}" + tail)
+    if train or it["evaluate"] or it["running"]:
+        cmds.append(f"residual-bench curves-eval --episodes {std.eval_episodes} "
+                    f"--suites {','.join(std.suites)} --envs {it['env']} "
+                    f"--representations {it['baseline']} --checkpoints {it['checkpoint']}" + tail)
+    return cmds
+
+
+def plan_commands(items, *, out=None, version=None, cores=None):
     """The ``residual-bench`` commands that fill the gaps of ``items``
     (:func:`board_plan`): per (env, baseline) one ``curves`` command for the seeds
     to continue, restart or start, then one ``curves-eval`` for every seed short of
-    episodes (those just trained and those running now included: run it after them)."""
+    episodes (those just trained and those running now included: run it after them).
+
+    ``cores`` None: one list of commands. An int: that many lists (one queue per core,
+    each to run in order), the rows dealt out longest first to the queue with the
+    fewest estimated minutes so far (a row of unknown cost counts as the longest
+    known one), then each queue ordered cheapest row first."""
     version = benchmark.normalize_version(version)
     std = benchmark.protocol(version).budget("standard")
     tail = (f" --out {out}" if out else "") + (f" --version {version}" if version != benchmark.default_version()
                                                else "")
-    cmds = []
-    for it in items:
-        train = sorted(set(it["continue"]) | set(it["restart"]) | set(it["new"]))
-        if train:
-            cmds.append(f"residual-bench curves --envs {it['env']} --representations {it['baseline']} "
-                        f"--seeds {','.join(map(str, train))} "
-                        f"--checkpoints {','.join(map(str, _checkpoints_to(it['checkpoint'])))}" + tail)
-        if train or it["evaluate"] or it["running"]:
-            cmds.append(f"residual-bench curves-eval --episodes {std.eval_episodes} "
-                        f"--suites {','.join(std.suites)} --envs {it['env']} "
-                        f"--representations {it['baseline']} --checkpoints {it['checkpoint']}" + tail)
-    return cmds
+    rows = [(it, _item_commands(it, std, tail)) for it in items]
+    rows = [(it, c) for it, c in rows if c]
+    if cores is None:
+        return [c for _, cs in rows for c in cs]
+    if isinstance(cores, bool) or not isinstance(cores, int) or cores < 1:
+        raise ValueError(f"cores must be a positive int, got {cores!r}")
+    cost = {id(it): (it["train_min"] or 0.0) + (it["eval_min"] or 0.0) for it, _ in rows}
+    top = max(cost.values(), default=0.0)
+    for it, _ in rows:
+        if it["train_min"] is None or it["eval_min"] is None:
+            cost[id(it)] = max(cost[id(it)], top)
+    queues, load = [[] for _ in range(cores)], [0.0] * cores
+    for it, cmds in sorted(rows, key=lambda r: -cost[id(r[0])]):
+        k = load.index(min(load))
+        queues[k].append((cost[id(it)], cmds))
+        load[k] += cost[id(it)]
+    # within a queue the cheapest rows first: the same total, and rows complete sooner
+    return [[c for _, cmds in sorted(q, key=lambda r: r[0]) for c in cmds] for q in queues]
 
 
 def _minutes(x, estimate="measured"):
