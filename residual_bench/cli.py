@@ -270,15 +270,12 @@ def _cmd_plan(args):
     envs = args.envs.split(",") if args.envs else None
     try:
         items = plan.board_plan(out, envs=envs, checkpoint=args.checkpoint, seeds=args.seeds, version=args.version)
+        queues = plan.plan_commands(items, out=args.out, version=args.version, cores=args.cores)
     except ValueError as exc:
         raise SystemExit(f"plan: {exc}")
     print(f"the board at {items[0]['checkpoint'] if items else args.checkpoint} steps, {args.seeds} seeds per "
           f"row, from {out}:")
     print(plan.format_plan(items, show_all=args.all))
-    try:
-        queues = plan.plan_commands(items, out=args.out, version=args.version, cores=args.cores)
-    except ValueError as exc:
-        raise SystemExit(f"plan: {exc}")
     if any(queues):
         print(f"\nto fill it, one queue per core ({args.cores}; each command resumes where it stopped):")
         for k, q in enumerate(queues):

@@ -528,17 +528,17 @@ class OutOfTime(Exception):
     reached before the deadline (its state is saved: the run continues from it)."""
 
 
-def run_paces(out):
+def run_paces(out, statuses=None):
     """``{(env, representation): [wall seconds per training step, evaluation
     included, of each run with a checkpoint done]}`` under ``out`` (the runs that
-    count, :func:`live_statuses`); where some of a setting's runs made their last
-    checkpoint on this platform, only theirs (another CPU, or older code, trains at
-    another pace); ``{}`` without runs."""
-    if not has_runs(out):
-        return {}
+    count, :func:`live_statuses`, or ``statuses`` where the caller has read them);
+    where some of a setting's runs made their last checkpoint on this platform, only
+    theirs (another CPU, or older code, trains at another pace); ``{}`` without runs."""
+    if statuses is None:
+        statuses = live_statuses(out) if has_runs(out) else {}
     here = platform.signature()
     paces = {}
-    for sp in live_statuses(out).values():
+    for sp in statuses.values():
         done = [str(c) for c in sp.get("checkpoints_done", ())]
         if done:
             last = done[-1]

@@ -63,17 +63,18 @@ def _baseline(baseline, version):
     return (man.mixtures or benchmark.protocol(version).default_mixtures)[0], man.representation
 
 
-def _eval_pace(out, env):
-    """Wall seconds per paired episode of ``env``'s later evaluations under ``out``
-    (the median over evaluations), or None."""
-    rates = []
+def _eval_paces(out):
+    """``{env: wall seconds per paired episode}`` of the later evaluations under
+    ``out`` (the median over each env's evaluations); an env without one is absent."""
+    rates = {}
     for path in glob.glob(os.path.join(out, curves.EXTRA_DIR, "*.json")):
         with open(path) as f:
             ext = json.load(f)
         for ev in ext.get("evaluations", ()):
-            if ev.get("wall_s") and ev["tasks"] and ev["tasks"][0].startswith(env + "/"):
-                rates.append(float(ev["wall_s"]) / (len(ev["tasks"]) * len(ev["eval_seeds"])))
-    return float(np.median(rates)) if rates else None
+            if ev.get("wall_s") and ev["tasks"]:
+                env = ev["tasks"][0].split("/", 1)[0]
+                rates.setdefault(env, []).append(float(ev["wall_s"]) / (len(ev["tasks"]) * len(ev["eval_seeds"])))
+    return {env: float(np.median(r)) for env, r in rates.items()}
 
 
 def _train_pace(paces, env, rep):
@@ -126,16 +127,18 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
         raise ValueError(f"unknown env(s) {bad} in {version}; allowed: {list(known)}")
     episodes = int(std.eval_episodes)
     eval_seeds = [P.eval_seed_base + i for i in range(episodes)]
-    statuses = curves.live_statuses(out) if curves.has_runs(out) else {}
-    rows_of = {st["spec"]["run_key"]: rows for st, rows in curves.live_runs(out)}
-    paces = curves.run_paces(out)
+    live = curves.live_runs(out)                 # every status and its episodes, read once
+    statuses = {st["spec"]["run_key"]: st for st, _ in live}
+    rows_of = {st["spec"]["run_key"]: rows for st, rows in live}
+    paces = curves.run_paces(out, statuses)
+    eval_paces = _eval_paces(out)
     out_rows = []
     for env in envs:
         tasks = curves.env_tasks(version, env, std.suites)
         need = {(t, s) for t in tasks for s in eval_seeds}
         # a planned run evaluates the fixed suite while it trains (``curves``' default episodes)
         while_training = len(curves.env_tasks(version, env, ("eval-fixed",))) * min(episodes, TRAINING_EPISODES)
-        eval_pace = _eval_pace(out, env)
+        eval_pace = eval_paces.get(env)
         for baseline in curves.builtin_baselines():
             mixture, representation = _baseline(baseline, version)
             item = {"env": env, "baseline": baseline, "mixture": mixture, "checkpoint": checkpoint,

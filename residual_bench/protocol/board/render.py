@@ -118,7 +118,7 @@ def _columns(envs, ranked: bool, reference: str | None = None) -> list[str]:
 
 def _cells(r, envs, ranked: bool, entries_link: str, reference: str | None = None) -> list[list]:
     """One table row as span lists, in :func:`_columns` order."""
-    entry = [("link", r["name"], r.get("link") or f"{entries_link}/{r.get('file') or r['name']}.json")]
+    entry = [("link", r["name"], r.get("link") or f"{entries_link}/{r['file']}.json")]
     if r["provisional"]:
         entry += [" ", ("badge", _BADGE)]
     c = {"Rank": str(r["rank"]), "Entry": entry, "Budget": budget_label(r["budget"]),
@@ -398,11 +398,10 @@ def render_board(entries_dir, out_dir, *, default_version: str | None = None, cu
         version = benchmark.normalize_version(default_version)
         cps = {int(g.budget[len(CURVE_BUDGET_PREFIX):]) for g in cgroups}
         entries = [e for e in entries if not any(joins_curve_board(e, cp, version) for cp in cps)]
-    groups = cgroups + board_groups(entries, default_version)
-    if curves_dir is not None:
         curve_plots = [_rel(Path(curves_dir) / f"curve_{env}.png", out_dir)
                        for env in dict.fromkeys(g.scope for g in cgroups)
                        if (Path(curves_dir) / f"curve_{env}.png").is_file()]
+    groups = cgroups + board_groups(entries, default_version)
     link = _rel(entries_dir, out_dir)
     written = [atomic_write(out_dir / name, data)
                for name, data in plots.board_plots(groups)]
