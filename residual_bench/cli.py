@@ -173,7 +173,7 @@ def _cmd_curves(args):
         from residual_bench.protocol.verify import VerificationError
 
         try:
-            rep = curves.verify_curves(out, sample=args.verify)
+            rep = curves.verify_curves(out, sample=args.verify, workers=args.workers)
         except VerificationError as exc:
             print(f"NOT VERIFIED: {exc}")
             return 1
@@ -210,7 +210,8 @@ def _cmd_verify(args):
 
     try:
         reports = api.verify(args.entries or None, out=args.out, sample=args.sample, all_episodes=args.all,
-                             seed=args.seed, tolerance=args.tolerance, submission_dir=args.submission)
+                             seed=args.seed, tolerance=args.tolerance, submission_dir=args.submission,
+                             workers=args.workers)
     except VerificationError as exc:
         print(f"NOT VERIFIED: {exc}")
         return 1
@@ -420,7 +421,9 @@ def build_parser():
     cv.add_argument("--eval-episodes", type=int, default=5, help="paired episodes per task per checkpoint")
     cv.add_argument("--suites", default="eval-fixed")
     cv.add_argument("--version", default=None)
-    cv.add_argument("--workers", type=int, default=1)
+    cv.add_argument("--workers", type=int, default=1,
+                    help="processes: training runs side by side, and with --verify the runs verified in "
+                         "parallel (same report for any number)")
     cv.add_argument("--lockstep", type=int, default=1, metavar="S",
                     help="train up to S seeds of one setting side by side in one process, their SAC updates "
                          "in one program per step (results bit-identical to one run at a time; whether it is "
@@ -449,6 +452,8 @@ def build_parser():
     vf.add_argument("--tolerance", type=float, default=0.0,
                     help="allowed |re-run - stored| return (default 0: exact, same platform)")
     vf.add_argument("--submission", default=None, help="a third-party entry's submission folder")
+    vf.add_argument("--workers", type=int, default=1,
+                    help="a learning-curve row's runs verified in this many processes (same report)")
     vf.set_defaults(func=_cmd_verify)
     ins = sub.add_parser("inspect", help="what a curve run's shipped residual does on paired episodes: returns, "
                          "falls, mean |delta| and saturated actions per task")

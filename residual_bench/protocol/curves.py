@@ -782,6 +782,12 @@ def _run_one(args):
             for s, o in _run_group(specs, out, deadline=deadline)]
 
 
+def check_workers(workers):
+    """A number of worker processes: a positive int (``ValueError`` naming the value if not)."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive int, got {workers!r}")
+
+
 def run_curves(specs, out, log=print, workers=1, deadline=None, lockstep=1):
     """Run the curve specs not yet complete in ``out`` (``workers`` processes);
     returns ``{"done": n, "skipped": n, "out_of_time": n, "failed": [(label, error)]}``.
@@ -791,8 +797,7 @@ def run_curves(specs, out, log=print, workers=1, deadline=None, lockstep=1):
     ``lockstep`` (seeds per process): up to that many runs that differ only in
     their seed train side by side in one process (:func:`lockstep_groups`);
     their results are those of the runs alone, bit for bit."""
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be a positive int, got {workers!r}")
+    check_workers(workers)
     _check_deadline(deadline)
     todo, skipped = [], 0
     for spec in specs:
@@ -878,12 +883,16 @@ def run_row(key, spec):
 
 
 def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None, checkpoints=None,
-                  all_episodes=False, drift_level=None):
+                  all_episodes=False, drift_level=None, workers=1):
     """Re-run a seeded sample of each curve run's paired episodes, at every
     checkpoint it finished, with the policy shipped for that checkpoint.
     ``runs`` (run keys) and ``checkpoints`` (steps) restrict it, e.g. to one
     board row (``verify.verify_board`` with ``ENV/NAME``); ``all_episodes``
     re-runs every episode instead of ``sample`` per checkpoint and evaluation.
+    The sample of a run is drawn from ``seed`` and the run's key, so it does not
+    depend on which other runs are verified with it, nor on ``workers`` (runs
+    verified in that many processes, each run whole in one; the report and the
+    first error, in run-key order, are the same for any number).
 
     Checks per run: its key is the hash of its spec's identity and checkpoints
     (an edited identity fails), the installed task tables and expert are the
@@ -907,6 +916,9 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None,
 
     if isinstance(sample, bool) or not isinstance(sample, int) or sample < 1:
         raise ValueError(f"sample must be a positive int (episodes per checkpoint), got {sample!r}")
+    check_workers(workers)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
     runs_dir = os.path.join(out, "runs")
     if not os.path.isdir(runs_dir):
         raise ValueError(f"no curve runs under {out!r} (expected {runs_dir}/)")
@@ -915,89 +927,141 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None,
         runs = set(runs)
         if runs - set(statuses):
             raise ValueError(f"no curve run(s) {sorted(runs - set(statuses))} under {out!r}")
-    checkpoints = None if checkpoints is None else {int(c) for c in checkpoints}
-    rng = np.random.default_rng(seed)
-    n_runs = n_cps = n_eps = n_total = 0
-    worst = 0.0
-    other = {"checkpoints": 0, **V.elsewhere_tally()}
-    later = {"evaluations": 0, "episodes": 0, "this_platform": 0}
-    for key, status in sorted(statuses.items()):
-        if runs is not None and key not in runs:
-            continue
-        spec = status["spec"]
+    opts = {"sample": sample, "seed": seed, "tolerance": tolerance, "all_episodes": all_episodes,
+            "checkpoints": None if checkpoints is None else sorted({int(c) for c in checkpoints})}
+    todo = [(out, key, status, opts) for key, status in sorted(statuses.items())
+            if runs is None or key in runs]
+    report = {"runs": 0, "checkpoints": 0, "episodes": 0, "max_abs_deviation": 0.0,
+              "other_platform": {"checkpoints": 0, **V.elsewhere_tally()},
+              "later": {"evaluations": 0, "episodes": 0, "this_platform": 0}, "episodes_total": 0}
+    for part in _in_processes(_verify_run_args, todo, workers):
+        _add_run_report(report, part)
+        log(part["log"])
+    V.check_drift(report["other_platform"], V.DRIFT_P if drift_level is None else drift_level)
+    return report
+
+
+def _in_processes(fn, items, workers):
+    """``fn(item)`` for each item, in order: here, or in ``workers`` spawned processes.
+    The first exception in item order is raised; items not started by then are dropped."""
+    if workers == 1 or len(items) < 2:
+        yield from map(fn, items)
+        return
+    import concurrent.futures
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(min(workers, len(items)), mp_context=ctx) as pool:
+        futures = [pool.submit(fn, item) for item in items]
         try:
-            hashed = run_key(spec)
-        except (KeyError, TypeError) as exc:
-            raise V.VerificationError(f"curve run {key}: its spec lacks or mangles a field of its key "
-                                      f"({exc!r}; edited spec?)") from None
-        if hashed != key:
-            raise V.VerificationError(f"curve run {key}: its spec does not hash to its key (edited identity?)")
-        row, rspec, factory = run_row(key, spec)
-        rows = _read_csv(os.path.join(runs_dir, f"{key}.csv"))
-        n_other = 0
-        policies = {}
+            for fut in futures:
+                yield fut.result()
+        finally:
+            for fut in futures:
+                fut.cancel()
 
-        def rerun(eps, cp, elsewhere, what):
-            """Re-run a seeded sample of ``eps`` with checkpoint ``cp``'s policy; returns how many."""
-            nonlocal worst, n_total
-            actor = None
-            n_total += len(eps)
-            pick = (range(len(eps)) if all_episodes
-                    else sorted(rng.choice(len(eps), min(sample, len(eps)), replace=False)))
-            for i in pick:
-                ep = eps[int(i)]
-                if actor is None:
-                    actor = V.residual_actor(row, policies[cp], rspec, factory, ep["task"], int(ep["eval_seed"]))
-                where = f"curve run {key} ({spec['representation']} seed {spec['seed']}) @ {cp}{what}:"
-                dev, drift = V.rerun_paired(where, row, rspec, factory, actor, ep, tolerance + CSV_ROUNDING,
-                                            strict=elsewhere is None)
-                if elsewhere is None:
-                    worst = max(worst, dev)
-                else:
-                    V.count_elsewhere(other, dev, tolerance + CSV_ROUNDING, elsewhere, drift,
-                                      f"curve row {spec['env']}/{spec['entry']} ({spec['mixture']}) @ {cp}")
-            return len(pick)
 
-        done_cps = [cp for cp in status["checkpoints_done"] if checkpoints is None or int(cp) in checkpoints]
-        for cp in done_cps:
-            policies[int(cp)] = shipped_policy(out, key, status, cp)
-            elsewhere = platform.difference(status.get("platform", {}).get(str(cp)))
-            n_eps += rerun([r for r in rows if int(r["checkpoint"]) == int(cp)], int(cp), elsewhere, "")
-            n_cps += 1
-            n_other += elsewhere is not None
-        ext, ext_rows = extras(out, key)
-        for ev in (ext or {}).get("evaluations", []):
-            cp = int(ev["checkpoint"])
-            if checkpoints is not None and cp not in checkpoints:
-                continue
-            if str(cp) not in status["policy_sha256"]:
-                continue        # of a checkpoint the run has not made again: none of its results
-            if cp not in policies or ev.get("policy_sha256") != status["policy_sha256"].get(str(cp)):
-                raise V.VerificationError(f"curve run {key} @ {cp}: its later evaluation on {ev['tasks']} names "
-                                          f"policy {ev.get('policy_sha256')}, the run's is "
-                                          f"{status['policy_sha256'].get(str(cp))}")
-            elsewhere = platform.difference(ev.get("platform"))
-            ev_seeds = {int(x) for x in ev.get("eval_seeds", spec["eval_seeds"])}
-            eps = [r for r in ext_rows if int(r["checkpoint"]) == cp and r["task"] in ev["tasks"]
-                   and int(r["eval_seed"]) in ev_seeds]
-            if not eps:
-                raise V.VerificationError(f"curve run {key} @ {cp}: its later evaluation on {ev['tasks']} has "
-                                          "no episodes")
-            n = rerun(eps, cp, elsewhere, ", later evaluation")
-            n_eps += n
-            later["episodes"] += n
-            later["this_platform"] += n if elsewhere is None else 0
-            later["evaluations"] += 1
-        other["checkpoints"] += n_other
-        n_runs += 1
-        done = len(done_cps)
-        log(f"[verify] curve run {spec['env']}/{spec['representation']}/seed{spec['seed']}: "
-            + (f"{done} checkpoint(s) reproduced" if not n_other else
-               f"{done - n_other} checkpoint(s) reproduced, {n_other} made on another platform "
-               "(policies and identity verified; returns re-run, sign-tested per row)"))
-    V.check_drift(other, V.DRIFT_P if drift_level is None else drift_level)
-    return {"runs": n_runs, "checkpoints": n_cps, "episodes": n_eps, "max_abs_deviation": worst,
-            "other_platform": other, "later": later, "episodes_total": n_total}
+def _verify_run_args(args):
+    """:func:`_verify_run` on one ``(out, key, status, opts)`` (a picklable call for a pool)."""
+    out, key, status, opts = args
+    return _verify_run(out, key, status, **opts)
+
+
+def _add_run_report(report, part):
+    """Add one run's report (:func:`_verify_run`) into the running total ``report``."""
+    report["runs"] += 1
+    for k in ("checkpoints", "episodes", "episodes_total"):
+        report[k] += part[k]
+    report["max_abs_deviation"] = max(report["max_abs_deviation"], part["max_abs_deviation"])
+    for k in report["later"]:
+        report["later"][k] += part["later"][k]
+    into, oth = report["other_platform"], part["other_platform"]
+    for k in ("checkpoints", "episodes", "within_tolerance"):
+        into[k] += oth[k]
+    into["max_abs_deviation"] = max(into["max_abs_deviation"], oth["max_abs_deviation"])
+    for group, drifts in oth["drifts"].items():
+        into["drifts"].setdefault(group, []).extend(drifts)
+    into["differences"] += [d for d in oth["differences"] if d not in into["differences"]]
+
+
+def _verify_run(out, key, status, *, sample, seed, tolerance, all_episodes, checkpoints):
+    """Verify one curve run (see :func:`verify_curves`); returns its report, with the
+    log line for it under ``"log"``."""
+    from residual_bench.protocol import verify as V
+
+    spec = status["spec"]
+    try:
+        hashed = run_key(spec)
+    except (KeyError, TypeError) as exc:
+        raise V.VerificationError(f"curve run {key}: its spec lacks or mangles a field of its key "
+                                  f"({exc!r}; edited spec?)") from None
+    if hashed != key:
+        raise V.VerificationError(f"curve run {key}: its spec does not hash to its key (edited identity?)")
+    row, rspec, factory = run_row(key, spec)
+    rows = _read_csv(os.path.join(out, "runs", f"{key}.csv"))
+    rng = np.random.default_rng([seed, int(key, 16)])
+    rep = {"checkpoints": 0, "episodes": 0, "episodes_total": 0, "max_abs_deviation": 0.0,
+           "other_platform": {"checkpoints": 0, **V.elsewhere_tally()},
+           "later": {"evaluations": 0, "episodes": 0, "this_platform": 0}}
+    other = rep["other_platform"]
+    policies = {}
+
+    def rerun(eps, cp, elsewhere, what):
+        """Re-run a seeded sample of ``eps`` with checkpoint ``cp``'s policy; returns how many."""
+        actor = None
+        rep["episodes_total"] += len(eps)
+        pick = (range(len(eps)) if all_episodes
+                else sorted(rng.choice(len(eps), min(sample, len(eps)), replace=False)))
+        for i in pick:
+            ep = eps[int(i)]
+            if actor is None:
+                actor = V.residual_actor(row, policies[cp], rspec, factory, ep["task"], int(ep["eval_seed"]))
+            where = f"curve run {key} ({spec['representation']} seed {spec['seed']}) @ {cp}{what}:"
+            dev, drift = V.rerun_paired(where, row, rspec, factory, actor, ep, tolerance + CSV_ROUNDING,
+                                        strict=elsewhere is None)
+            if elsewhere is None:
+                rep["max_abs_deviation"] = max(rep["max_abs_deviation"], dev)
+            else:
+                V.count_elsewhere(other, dev, tolerance + CSV_ROUNDING, elsewhere, drift,
+                                  f"curve row {spec['env']}/{spec['entry']} ({spec['mixture']}) @ {cp}")
+        rep["episodes"] += len(pick)
+        return len(pick)
+
+    done_cps = [cp for cp in status["checkpoints_done"] if checkpoints is None or int(cp) in checkpoints]
+    for cp in done_cps:
+        policies[int(cp)] = shipped_policy(out, key, status, cp)
+        elsewhere = platform.difference(status.get("platform", {}).get(str(cp)))
+        rerun([r for r in rows if int(r["checkpoint"]) == int(cp)], int(cp), elsewhere, "")
+        rep["checkpoints"] += 1
+        other["checkpoints"] += elsewhere is not None
+    ext, ext_rows = extras(out, key)
+    for ev in (ext or {}).get("evaluations", []):
+        cp = int(ev["checkpoint"])
+        if checkpoints is not None and cp not in checkpoints:
+            continue
+        if str(cp) not in status["policy_sha256"]:
+            continue        # of a checkpoint the run has not made again: none of its results
+        if cp not in policies or ev.get("policy_sha256") != status["policy_sha256"].get(str(cp)):
+            raise V.VerificationError(f"curve run {key} @ {cp}: its later evaluation on {ev['tasks']} names "
+                                      f"policy {ev.get('policy_sha256')}, the run's is "
+                                      f"{status['policy_sha256'].get(str(cp))}")
+        elsewhere = platform.difference(ev.get("platform"))
+        ev_seeds = {int(x) for x in ev.get("eval_seeds", spec["eval_seeds"])}
+        eps = [r for r in ext_rows if int(r["checkpoint"]) == cp and r["task"] in ev["tasks"]
+               and int(r["eval_seed"]) in ev_seeds]
+        if not eps:
+            raise V.VerificationError(f"curve run {key} @ {cp}: its later evaluation on {ev['tasks']} has "
+                                      "no episodes")
+        n = rerun(eps, cp, elsewhere, ", later evaluation")
+        rep["later"]["episodes"] += n
+        rep["later"]["this_platform"] += n if elsewhere is None else 0
+        rep["later"]["evaluations"] += 1
+    done, n_other = len(done_cps), other["checkpoints"]
+    rep["log"] = (f"[verify] curve run {spec['env']}/{spec['representation']}/seed{spec['seed']}: "
+                  + (f"{done} checkpoint(s) reproduced" if not n_other else
+                     f"{done - n_other} checkpoint(s) reproduced, {n_other} made on another platform "
+                     "(policies and identity verified; returns re-run, sign-tested per row)"))
+    return rep
 
 
 def _summaries(rows, statuses):

@@ -293,9 +293,10 @@ _CURVE_ROW = re.compile(r"(?P<env>[a-z0-9_]+)/(?P<name>[^@/]+)(?:@(?P<steps>\d+)
 
 
 def verify_curve_row(board_dir, name, *, sample=3, all_episodes=False, seed=0, tolerance=0.0,
-                     submission_dir=None, drift_level=DRIFT_P):
+                     submission_dir=None, drift_level=DRIFT_P, workers=1):
     """Verify one learning-curve row of the board, ``ENV/NAME[@STEPS]`` (see the
-    module doc); returns a report shaped like :func:`verify_entry_file`'s."""
+    module doc), its runs in ``workers`` processes; returns a report shaped like
+    :func:`verify_entry_file`'s."""
     from residual_bench import benchmark
     from residual_bench.protocol import curves
     from residual_bench.protocol.board.curve_board import curve_budget, curve_entries, default_checkpoints
@@ -319,16 +320,19 @@ def verify_curve_row(board_dir, name, *, sample=3, all_episodes=False, seed=0, t
     (row,) = match
     rep = curves.verify_curves(cdir, sample=sample, seed=seed, tolerance=tolerance, log=lambda *a: None,
                                runs=row["run_ids"], checkpoints=[cp], all_episodes=all_episodes,
-                               drift_level=drift_level)
+                               drift_level=drift_level, workers=workers)
     return {"entry": f"{m['env']}/{m['name']} @ {curve_budget(cp)}", "runs": rep["runs"],
             "episodes_checked": rep["episodes"], "episodes_total": rep["episodes_total"],
             "max_abs_deviation": rep["max_abs_deviation"], "other_platform": rep["other_platform"]}
 
 
-def verify_board(board_dir="leaderboard", entries=None, **kw):
+def verify_board(board_dir="leaderboard", entries=None, *, workers=1, **kw):
     """Verify the named entries (default: every entry under ``board_dir/entries``);
-    a name ``ENV/NAME[@STEPS]`` is a learning-curve row (:func:`verify_curve_row`).
-    Returns the reports."""
+    a name ``ENV/NAME[@STEPS]`` is a learning-curve row (:func:`verify_curve_row`,
+    its runs in ``workers`` processes). Returns the reports."""
+    from residual_bench.protocol import curves
+
+    curves.check_workers(workers)
     entries_dir = os.path.join(board_dir, "entries")
     if entries is None:
         if not os.path.isdir(entries_dir):
@@ -337,7 +341,7 @@ def verify_board(board_dir="leaderboard", entries=None, **kw):
     reports = []
     for e in entries:
         if "/" in e and not os.path.exists(e):
-            reports.append(verify_curve_row(board_dir, e, **kw))
+            reports.append(verify_curve_row(board_dir, e, workers=workers, **kw))
             continue
         path = e if e.endswith(".json") and os.path.exists(e) else os.path.join(entries_dir, f"{e}.json")
         if not os.path.exists(path):
