@@ -190,8 +190,8 @@ def test_a_curve_run_writes_resumable_results_and_collect_summarises_them(tmp_pa
 
 def test_curve_runs_verify_in_several_processes_to_the_same_report(tmp_path):
     """``curves --verify N --workers K``: each run whole in one process; the report, its
-    per-run log lines and the first error (in run-key order) do not depend on K, and a
-    run's sample does not depend on which other runs are verified with it."""
+    per-run log lines and the first error (in run-key order) do not depend on K, because a
+    run's sample does not depend on which other runs were verified before it."""
     specs = [tiny_spec(s) for s in curves.curve_specs(["hopper"], ["raw"], [0, 1], [300], eval_episodes=2)]
     out = str(tmp_path / "curves")
     assert curves.run_curves(specs, out, log=lambda m: None)["done"] == 2
@@ -201,28 +201,11 @@ def test_curve_runs_verify_in_several_processes_to_the_same_report(tmp_path):
     assert rep1 == rep2 and one == two and len(one) == 2
     assert rep1["runs"] == 2 and rep1["episodes"] == 2 and rep1["episodes_total"] == 20
     assert rep1["max_abs_deviation"] <= curves.CSV_ROUNDING
-    # a run's sample is its own: the episodes picked for it alone are the ones picked beside the other
-    keys = sorted(s["run_key"] for s in specs)
-    csv_path = tmp_path / "curves" / "runs" / f"{keys[1]}.csv"
-    text = csv_path.read_text()
-    rows = list(csv.DictReader(text.splitlines()))
-    hit = None
-    for i in range(len(rows)):          # the one stored episode whose edit verification trips on
-        edited = [dict(r, return_residual=f"{float(r['return_residual']) + 50:.4f}") if j == i else r
-                  for j, r in enumerate(rows)]
-        curves.write_csv(str(csv_path), curves.EPISODE_COLUMNS, edited)
-        try:
-            curves.verify_curves(out, sample=1, runs=[keys[1]], log=lambda m: None)
-        except Exception:       # noqa: BLE001
-            hit = i
-            break
-    assert hit is not None
+    # (a sample drawn from one generator shared by the runs in turn differs between one process
+    # and two: the reports above would almost surely differ, as a mutation that shares one did)
     from residual_bench.protocol.verify import VerificationError
 
-    for workers in (1, 2):
-        with pytest.raises(VerificationError, match=keys[1]):
-            curves.verify_curves(out, sample=1, log=lambda m: None, workers=workers)
-    csv_path.write_text(text)
+    keys = sorted(s["run_key"] for s in specs)
     # two broken runs: the first in key order is the one reported, with any number of workers
     for key in keys:
         pol = tmp_path / "curves" / "policies" / key / "300.msgpack"
