@@ -931,9 +931,7 @@ def verify_curves(out, *, sample=1, seed=0, tolerance=0.0, log=print, runs=None,
             "checkpoints": None if checkpoints is None else sorted({int(c) for c in checkpoints})}
     todo = [(out, key, status, opts) for key, status in sorted(statuses.items())
             if runs is None or key in runs]
-    report = {"runs": 0, "checkpoints": 0, "episodes": 0, "max_abs_deviation": 0.0,
-              "other_platform": {"checkpoints": 0, **V.elsewhere_tally()},
-              "later": {"evaluations": 0, "episodes": 0, "this_platform": 0}, "episodes_total": 0}
+    report = {"runs": 0, **_blank_run_report()}
     for part in _in_processes(_verify_run_args, todo, workers):
         _add_run_report(report, part)
         log(part["log"])
@@ -967,21 +965,28 @@ def _verify_run_args(args):
     return _verify_run(out, key, status, **opts)
 
 
+def _blank_run_report():
+    """One run's report before anything is counted (:func:`_verify_run`; the total in
+    :func:`verify_curves` adds ``"runs"``)."""
+    from residual_bench.protocol import verify as V
+
+    return {"checkpoints": 0, "episodes": 0, "episodes_total": 0, "max_abs_deviation": 0.0,
+            "other_platform": {"checkpoints": 0, **V.elsewhere_tally()},
+            "later": {"evaluations": 0, "episodes": 0, "this_platform": 0}}
+
+
 def _add_run_report(report, part):
     """Add one run's report (:func:`_verify_run`) into the running total ``report``."""
+    from residual_bench.protocol import verify as V
+
     report["runs"] += 1
     for k in ("checkpoints", "episodes", "episodes_total"):
         report[k] += part[k]
     report["max_abs_deviation"] = max(report["max_abs_deviation"], part["max_abs_deviation"])
     for k in report["later"]:
         report["later"][k] += part["later"][k]
-    into, oth = report["other_platform"], part["other_platform"]
-    for k in ("checkpoints", "episodes", "within_tolerance"):
-        into[k] += oth[k]
-    into["max_abs_deviation"] = max(into["max_abs_deviation"], oth["max_abs_deviation"])
-    for group, drifts in oth["drifts"].items():
-        into["drifts"].setdefault(group, []).extend(drifts)
-    into["differences"] += [d for d in oth["differences"] if d not in into["differences"]]
+    report["other_platform"]["checkpoints"] += part["other_platform"]["checkpoints"]
+    V.add_elsewhere(report["other_platform"], part["other_platform"])
 
 
 def _verify_run(out, key, status, *, sample, seed, tolerance, all_episodes, checkpoints):
@@ -1000,9 +1005,7 @@ def _verify_run(out, key, status, *, sample, seed, tolerance, all_episodes, chec
     row, rspec, factory = run_row(key, spec)
     rows = _read_csv(os.path.join(out, "runs", f"{key}.csv"))
     rng = np.random.default_rng([seed, int(key, 16)])
-    rep = {"checkpoints": 0, "episodes": 0, "episodes_total": 0, "max_abs_deviation": 0.0,
-           "other_platform": {"checkpoints": 0, **V.elsewhere_tally()},
-           "later": {"evaluations": 0, "episodes": 0, "this_platform": 0}}
+    rep = _blank_run_report()
     other = rep["other_platform"]
     policies = {}
 

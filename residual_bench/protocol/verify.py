@@ -171,6 +171,17 @@ def count_elsewhere(tally, dev, tolerance, elsewhere, drift, group):
         tally["differences"].append(elsewhere)
 
 
+def add_elsewhere(into, tally):
+    """Add the counts of ``tally`` (:func:`elsewhere_tally`, before :func:`check_drift`)
+    into ``into``, as if its episodes had been counted there with :func:`count_elsewhere`."""
+    into["episodes"] += tally["episodes"]
+    into["within_tolerance"] += tally["within_tolerance"]
+    into["max_abs_deviation"] = max(into["max_abs_deviation"], tally["max_abs_deviation"])
+    for group, drifts in tally["drifts"].items():
+        into["drifts"].setdefault(group, []).extend(drifts)
+    into["differences"] += [d for d in tally["differences"] if d not in into["differences"]]
+
+
 def check_drift(tally, level=DRIFT_P):
     """Sign-test each group's drifts (:func:`stats.sign_test`) and record it in
     ``tally["lean"]``; raises :class:`VerificationError` for the first group whose
