@@ -1,5 +1,6 @@
 """`residual-bench plan`: what the curve board lacks at a checkpoint, its measured cost, the commands."""
 
+import json
 import os
 
 import pytest
@@ -122,6 +123,31 @@ def test_plan_says_per_row_which_seeds_are_missing_and_what_they_cost(folder):
     assert "action_rg" in text and "\nhopper    raw " not in text
     assert "\nhopper    raw " in plan.format_plan(list(items.values()), show_all=True)
     assert "≈" in text and "≥" in text
+
+
+def test_a_run_claimed_before_its_first_checkpoint_counts_as_running(folder):
+    """A run writes no status until its first checkpoint; its claim names it, so the
+    plan counts it as running instead of planning its seed again."""
+    out, _, _ = folder
+    spec = {"env": "hopper", "entry": "rg", "mixture": "train-mixed", "representation": "rg", "seed": 0,
+            "benchmark_version": "v2", "hyperparameters": {}, "run_key": "rg0"}
+    lock = curves._claim(out, "rg0", spec)
+    pid, fields = open(lock).read().splitlines()
+    assert int(pid) == os.getpid() and json.loads(fields)["seed"] == 0
+    assert "rg0" not in curves.live_claims(out)           # this process's own claim
+    assert curves._claim(out, "rg0", spec) is None        # still held: the pid line is read
+    with open(lock, "w") as f:                            # the same claim, held by another live process
+        f.write(f"{os.getppid()}\n{fields}")
+    assert curves.live_claims(out)["rg0"]["representation"] == "rg"
+    rg = {it["baseline"]: it for it in plan.board_plan(out, envs=["hopper"])}["rg"]
+    assert rg["running"] == [0] and rg["new"] == [1, 2] and rg["train_steps"] == 2 * CP
+    with open(lock, "w") as f:                            # a claim of an older release names nothing
+        f.write(str(os.getppid()))
+    assert curves.live_claims(out)["rg0"] == {}
+    rg = {it["baseline"]: it for it in plan.board_plan(out, envs=["hopper"])}["rg"]
+    assert rg["running"] == [] and rg["new"] == [0, 1, 2]
+    os.unlink(lock)
+    assert set(curves.live_claims(out)) == {"orc0"}      # the fixture's oracle, claimed with its status
 
 
 def test_plan_at_a_longer_checkpoint_and_bad_input(folder):

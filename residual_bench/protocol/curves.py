@@ -59,7 +59,8 @@ __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "ru
            "fixed_suite", "episode_id", "extras", "extra_paths", "run_row", "task_heatmap_cells", "positive_ints",
            "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
            "largest_shared_checkpoint", "adopt_left_extras", "builtin_baselines", "own_seeds", "merge_hyperparameters",
-           "lockstep_groups", "pace", "run_paces", "has_state", "held_by_other", "live_statuses"]
+           "lockstep_groups", "pace", "run_paces", "has_state", "held_by_other", "live_claims",
+           "live_statuses"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -402,7 +403,7 @@ def _live_holder(path):
     such file or its process is gone. A file with no valid pid is held (as pid -1)
     for ``EMPTY_LOCK_GRACE_S`` after it was made, then stale."""
     try:
-        text = open(path).read().strip()
+        text = (open(path).read().splitlines() or [""])[0].strip()   # the pid; then what is run
         pid = int(text) if text.isdigit() else 0
         if pid <= 0:   # never os.kill(0, 0): that signals our own process group and always succeeds
             return -1 if time.time() - os.path.getmtime(path) < EMPTY_LOCK_GRACE_S else None
@@ -418,6 +419,29 @@ def held_by_other(out, key):
     """Whether a live process other than this one holds ``key``'s claim."""
     pid = _live_holder(_lock_path(out, key))
     return pid is not None and pid != os.getpid()
+
+
+#: the spec fields a claim names, so that a run is known to be running before its
+#: first checkpoint writes its status (``plan`` counts it instead of planning it again)
+CLAIM_FIELDS = ("env", "entry", "mixture", "representation", "seed", "benchmark_version", "hyperparameters")
+
+
+def live_claims(out):
+    """``{key: fields}`` of the runs under ``out`` a live process other than this one
+    has claimed (``fields``: :data:`CLAIM_FIELDS` of its spec; ``{}`` for a claim made
+    before claims named them)."""
+    runs_dir = os.path.join(out, "runs")
+    claims = {}
+    for name in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else ():
+        key = name[:-5]
+        if not name.endswith(".lock") or not held_by_other(out, key):
+            continue
+        try:
+            lines = open(os.path.join(runs_dir, name)).read().splitlines()
+            claims[key] = json.loads(lines[1]) if len(lines) > 1 else {}
+        except (OSError, ValueError):
+            claims[key] = {}
+    return claims
 
 
 def _continuation(spec, out):
@@ -666,10 +690,11 @@ def run_curve(spec, out, log=print, deadline=None):
     return status
 
 
-def _claim(out, key):
-    """Claim a run for this process: ``runs/<key>.lock`` holding our pid, made
-    exclusively; a lock whose process is gone is taken over. Returns the lock's
-    path, or None when a live process holds it."""
+def _claim(out, key, spec=None):
+    """Claim a run for this process: ``runs/<key>.lock`` holding our pid (then, on a
+    second line, ``spec``'s :data:`CLAIM_FIELDS` as JSON), made exclusively; a lock
+    whose process is gone is taken over. Returns the lock's path, or None when a
+    live process holds it."""
     path = _lock_path(out, key)
     os.makedirs(os.path.dirname(path), exist_ok=True)
     for _ in range(2):
@@ -685,6 +710,8 @@ def _claim(out, key):
             continue
         with os.fdopen(fd, "w") as f:
             f.write(str(os.getpid()))
+            if spec is not None:
+                f.write("\n" + json.dumps({k: spec.get(k) for k in CLAIM_FIELDS}, sort_keys=True))
         return path
     return None
 
@@ -706,7 +733,7 @@ def _run_claimed(spec, out, log=print, deadline=None):
                 f"{nxt[0]} steps in ~{pace_s * (nxt[0] - have) / 60:.0f} min, "
                 f"{max(0.0, deadline - time.time()) / 60:.0f} min are left")
             return "out of time"
-    lock = _claim(out, spec["run_key"])
+    lock = _claim(out, spec["run_key"], spec)
     if lock is None:
         return "claimed"
     try:

@@ -10,7 +10,8 @@ the missing ones need:
 * ``done``: seeds at the checkpoint with every task's episodes;
 * ``evaluate``: seeds at the checkpoint with some task short of episodes
   (``residual-bench curves-eval`` adds them from the shipped policy, no training);
-* ``running``: seeds a live process is training now (counted, not planned);
+* ``running``: seeds a live process is training now (counted, not planned), also
+  before their first checkpoint, from the claim naming the run (``curves.live_claims``);
 * ``continue``: ``{seed: steps}`` of runs short of the checkpoint with a saved
   training state (``curves`` continues them), the furthest first;
 * ``restart``: seeds of runs short of it without a state (they train from zero,
@@ -130,6 +131,8 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
     live = curves.live_runs(out)                 # every status and its episodes, read once
     statuses = {st["spec"]["run_key"]: st for st, _ in live}
     rows_of = {st["spec"]["run_key"]: rows for st, rows in live}
+    # runs a live process claimed that have no status yet (before their first checkpoint)
+    claims = {k: c for k, c in curves.live_claims(out).items() if k not in statuses}
     paces = curves.run_paces(out, statuses)
     eval_paces = _eval_paces(out)
     out_rows = []
@@ -169,6 +172,13 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
                     item["continue"][seed] = max(steps, item["continue"].get(seed, 0))
                 else:
                     item["restart"].append(seed)
+            for c in claims.values():
+                if (c.get("env"), c.get("entry"), c.get("mixture"), c.get("benchmark_version")) == \
+                        (env, baseline, mixture, version) and not c.get("hyperparameters") \
+                        and isinstance(c.get("seed"), int) and c["seed"] not in used:
+                    used.add(c["seed"])
+                    item["running"].append(c["seed"])
+            item["running"].sort()
             # beyond the seeds done, being evaluated or running: continue the longest first, then restart,
             # then start new seeds (the smallest numbers no run of the row uses)
             room = max(0, seeds - len(item["done"]) - len(item["evaluate"]) - len(item["running"]))
