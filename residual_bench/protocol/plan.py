@@ -101,6 +101,13 @@ def _train_pace(paces, env, rep):
     return (min(here), "lower bound") if here else (None, "unknown")
 
 
+def _of_row(fields, env, baseline, mixture, version):
+    """Whether a run (its spec, or the fields its claim names) is one of the board row's:
+    the baseline on ``env`` with its own mixture and recipe, in ``version``."""
+    return ((fields.get("env"), fields.get("entry"), fields.get("mixture"), fields.get("benchmark_version"))
+            == (env, baseline, mixture, version) and not fields.get("hyperparameters"))
+
+
 def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> list[dict]:
     """One dict per (env, built-in baseline) under curve folder ``out`` (see the
     module doc for the fields), envs in ``envs`` (default the version's), at
@@ -149,8 +156,7 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
             used = set()
             for key, st in statuses.items():
                 spec = st["spec"]
-                if (spec["env"], spec["entry"], spec["mixture"], spec["benchmark_version"]) != \
-                        (env, baseline, mixture, version) or spec.get("hyperparameters"):
+                if not _of_row(spec, env, baseline, mixture, version):
                     continue
                 seed = int(spec["seed"])
                 used.add(seed)
@@ -173,9 +179,8 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
                 else:
                     item["restart"].append(seed)
             for c in claims.values():
-                if (c.get("env"), c.get("entry"), c.get("mixture"), c.get("benchmark_version")) == \
-                        (env, baseline, mixture, version) and not c.get("hyperparameters") \
-                        and isinstance(c.get("seed"), int) and c["seed"] not in used:
+                if _of_row(c, env, baseline, mixture, version) and isinstance(c.get("seed"), int) \
+                        and c["seed"] not in used:
                     used.add(c["seed"])
                     item["running"].append(c["seed"])
             item["running"].sort()
