@@ -150,6 +150,26 @@ def test_a_run_claimed_before_its_first_checkpoint_counts_as_running(folder):
     assert set(curves.live_claims(out)) == {"orc0"}      # the fixture's oracle, claimed with its status
 
 
+def test_a_pace_scaled_from_another_env_uses_the_ratio_of_representations_of_its_cost_family():
+    # flat features cost about the same on both envs; the CNN costs 3x on walker2d (more channels)
+    paces = {("hopper", "raw"): [0.010], ("walker2d", "raw"): [0.011],
+             ("hopper", "phase"): [0.012], ("walker2d", "phase"): [0.012],
+             ("hopper", "action_rg2d_full"): [0.020], ("walker2d", "action_rg2d_full"): [0.060],
+             ("hopper", "phase_action_rg2d_full_actmap"): [0.024], ("hopper", "history"): [0.013]}
+    rate, how = plan._train_pace(paces, "walker2d", "phase_action_rg2d_full_actmap")
+    assert how == "scaled from hopper" and rate == pytest.approx(0.024 * 3.0)   # not the flat ratio ~1.05
+    # a flat representation is scaled by the flat ones only
+    rate, how = plan._train_pace(paces, "walker2d", "history")
+    assert how == "scaled from hopper" and rate == pytest.approx(0.013 * 1.05)
+    # no CNN measured on both envs: every shared representation counts, as before
+    del paces[("walker2d", "action_rg2d_full")]
+    rate, _ = plan._train_pace(paces, "walker2d", "phase_action_rg2d_full_actmap")
+    assert rate == pytest.approx(0.024 * 1.05)
+    assert plan._cost_family("action_rg2d_seq") == "action_rg2d_seq"
+    assert plan._cost_family("history_safe_mix") == "flat"      # a baseline: its manifest's representation
+    assert plan._cost_family("someone_elses") is None
+
+
 def test_plan_at_a_longer_checkpoint_and_bad_input(folder):
     out, _, _ = folder
     items = {it["baseline"]: it for it in plan.board_plan(out, envs=["hopper"], checkpoint=200_000, seeds=2)}

@@ -23,8 +23,10 @@ continued, restarted and new seeds only as many as the row still needs for
 
 Cost estimates are measured, never assumed: training minutes are the pace
 (wall seconds per training step, evaluation included) of the folder's runs of
-the same env and representation (``curves.pace``), else the fastest of the env's
-other representations -- a lower bound, marked ``>=`` -- else unknown; evaluation
+the same env and representation (``curves.pace``), else its pace on another env
+scaled by the two envs' ratio over representations of its cost family (a CNN's
+cost grows with the env's channels, a flat feature's barely; marked ``≈``), else the
+fastest of the env's other representations -- a lower bound, marked ``>=`` -- else unknown; evaluation
 minutes are the wall time per paired episode of the env's later evaluations
 recorded in the folder (``evals/*.json``). :func:`plan_commands` gives the
 ``curves`` and ``curves-eval`` commands that fill the gaps.
@@ -78,23 +80,49 @@ def _eval_paces(out):
     return {env: float(np.median(r)) for env, r in rates.items()}
 
 
+#: the blocks that set a representation's training cost, dearest first (its encoder's input)
+COST_BLOCKS = ("action_rg2d_seq", "action_rg2d_full")
+
+
+def _cost_family(rep):
+    """The dearest block of representation (or built-in baseline) ``rep`` among
+    :data:`COST_BLOCKS`, "flat" when it has none of them, None when unknown."""
+    from residual_bench._resources import data_dir
+    from residual_bench.features import registry
+    from residual_bench.protocol import submission
+
+    blocks = registry.BUILTINS.get(rep)
+    if blocks is None and rep in curves.builtin_baselines():   # e.g. history_safe_mix: its factory's
+        man = submission.load_manifest(data_dir("agents") / "baselines" / rep)
+        blocks = registry.BUILTINS.get(man.entry_point.rpartition(":")[2])
+    if blocks is None:                                          # a third party's representation
+        return None
+    return next((b for b in COST_BLOCKS if b in blocks), "flat")
+
+
 def _train_pace(paces, env, rep):
     """``(seconds per training step, how)`` for ``rep`` on ``env`` from ``paces``
     (``curves.run_paces``): "measured" (its runs' median); else "scaled from E" --
     its median on env E times the median ratio env / E over the representations
-    measured on both (E: the env sharing the most); else "lower bound" (the env's
-    fastest representation); else ``(None, "unknown")``."""
+    measured on both, only those of ``rep``'s cost family (:func:`_cost_family`:
+    a CNN's cost grows with the env's channels as a flat feature's does not) where
+    there are any (E: the env sharing the most of them); else "lower bound" (the
+    env's fastest representation); else ``(None, "unknown")``."""
     med = {k: float(np.median(v)) for k, v in paces.items()}
     if (env, rep) in med:
         return med[(env, rep)], "measured"
+    family = _cost_family(rep)
     best = None
     for (other, r), rate in sorted(med.items()):
         if r != rep or other == env:
             continue
         common = [x for (e, x) in med if e == env and (other, x) in med]
-        if common and (best is None or len(common) > best[0]):
-            ratio = float(np.median([med[(env, x)] / med[(other, x)] for x in common]))
-            best = (len(common), rate * ratio, other)
+        alike = [x for x in common if family is not None and _cost_family(x) == family]
+        use = alike or common
+        rank = (bool(alike), len(use))
+        if use and (best is None or rank > best[0]):
+            ratio = float(np.median([med[(env, x)] / med[(other, x)] for x in use]))
+            best = (rank, rate * ratio, other)
     if best is not None:
         return best[1], f"scaled from {best[2]}"
     here = [v for (e, _), v in med.items() if e == env]
