@@ -34,6 +34,7 @@ recorded in the folder (``evals/*.json``). :func:`plan_commands` gives the
 
 from __future__ import annotations
 
+import functools
 import glob
 import json
 import os
@@ -56,13 +57,19 @@ def _checkpoints_to(target: int) -> list[int]:
     return [c for c in DEFAULT_CHECKPOINTS if c < target] + [target]
 
 
-def _baseline(baseline, version):
-    """``(mixture, representation)`` of built-in baseline ``baseline``: its own
-    mixture (the first its manifest names, as ``curves`` trains it) and representation."""
+@functools.lru_cache(maxsize=None)
+def _manifest(baseline):
+    """The manifest of built-in baseline ``baseline`` (package data: read once)."""
     from residual_bench._resources import data_dir
     from residual_bench.protocol import submission
 
-    man = submission.load_manifest(data_dir("agents") / "baselines" / baseline)
+    return submission.load_manifest(data_dir("agents") / "baselines" / baseline)
+
+
+def _baseline(baseline, version):
+    """``(mixture, representation)`` of built-in baseline ``baseline``: its own
+    mixture (the first its manifest names, as ``curves`` trains it) and representation."""
+    man = _manifest(baseline)
     return (man.mixtures or benchmark.protocol(version).default_mixtures)[0], man.representation
 
 
@@ -84,17 +91,15 @@ def _eval_paces(out):
 COST_BLOCKS = ("action_rg2d_seq", "action_rg2d_full")
 
 
+@functools.lru_cache(maxsize=None)
 def _cost_family(rep):
     """The dearest block of representation (or built-in baseline) ``rep`` among
     :data:`COST_BLOCKS`, "flat" when it has none of them, None when unknown."""
-    from residual_bench._resources import data_dir
     from residual_bench.features import registry
-    from residual_bench.protocol import submission
 
     blocks = registry.BUILTINS.get(rep)
     if blocks is None and rep in curves.builtin_baselines():   # e.g. history_safe_mix: its factory's
-        man = submission.load_manifest(data_dir("agents") / "baselines" / rep)
-        blocks = registry.BUILTINS.get(man.entry_point.rpartition(":")[2])
+        blocks = registry.BUILTINS.get(_manifest(rep).entry_point.rpartition(":")[2])
     if blocks is None:                                          # a third party's representation
         return None
     return next((b for b in COST_BLOCKS if b in blocks), "flat")
