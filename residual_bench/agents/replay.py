@@ -441,6 +441,56 @@ class ReplayBuffer:
             for name, fill in self._FIXED:
                 setattr(self, name, padded(getattr(self, name), self.capacity, fill))
 
+    # -- what a portable training state keeps (protocol/portable.py) -------------------
+    def record(self):
+        """``(actions, rewards, discounts)`` of every transition added, as stored
+        (float32 where given float64), in the order added; ValueError once the ring
+        has wrapped (the oldest ones are gone)."""
+        if self._count > self.capacity:
+            raise ValueError(f"replay: {self._count} transitions were added to a ring of {self.capacity}; "
+                             "the oldest are gone, so the record is incomplete")
+        n = self._count
+        if n == 0:
+            return np.zeros((0,), np.float32), np.zeros((0,), np.float32), np.zeros((0,), np.float32)
+        return self._action[:n].copy(), self._reward[:n].copy(), self._discount[:n].copy()
+
+    def content_digest(self):
+        """sha256 (hex) of everything stored -- observations in their stored layout,
+        actions, rewards, discounts, episode ends, the sampler's generator -- over
+        the slots in use: two buffers fed the same adds from the same seed have the
+        same digest, and one changed bit changes it. ValueError once the ring has
+        wrapped (see :meth:`record`)."""
+        import hashlib
+        import json
+
+        if self._count > self.capacity:
+            raise ValueError(f"replay: {self._count} transitions were added to a ring of {self.capacity}; "
+                             "its digest covers unwrapped buffers only")
+        h = hashlib.sha256()
+
+        def arr(a):
+            a = np.ascontiguousarray(a)
+            h.update(f"{a.dtype.str}{a.shape}".encode())
+            h.update(a.tobytes())
+
+        n = self._count
+        h.update(json.dumps([n, self.capacity, self._rng.bit_generator.state], sort_keys=True).encode())
+        if self._leaves is None:
+            return h.hexdigest()
+        h.update(json.dumps([[lf.name, lf.kind, list(lf.shape)] for lf in self._leaves]).encode())
+        for a in self._main.arrays:
+            arr(a[:n + 1])
+        for a in self._term.arrays:
+            arr(a)
+        h.update(json.dumps([self._term_next, self._term.size, list(map(list, self._term_owner))]).encode())
+        for k in sorted(self._frames):
+            fr = self._frames[k]
+            h.update(json.dumps([k, fr.next_id, fr.size]).encode())
+            arr(fr.data[:min(fr.next_id, fr.size)])
+        for a in (self._action, self._reward, self._discount, self._boundary):
+            arr(a[:n])
+        return h.hexdigest()
+
     @property
     def added(self):
         """Transitions ever added (``len`` stops growing at the capacity)."""

@@ -26,6 +26,12 @@ checkpoints are part of its key. Files, under ``out`` (default
   recorded as ``extended_from``) and
   trains only the new steps, bit for bit as a run never stopped. Without a
   state a run starts from zero;
+* ``portable/<key>.msgpack`` -- the same state of an unfinished run without
+  the replay's observations (``protocol.portable``: a few MB, committed). Where
+  ``states/`` has no state -- another session's machine -- the run continues
+  from it: the replay is refilled by re-running the recorded actions, checked
+  bit for bit, and where that does not reproduce the run (another platform)
+  the run starts from zero. Removed when the run completes;
 * ``curves.csv`` (every paired episode of every run) and ``summary.csv`` (per
   env / mixture / representation / checkpoint, on the fixed suite: runs,
   episodes, mean diff, SD, 95% t-interval over the paired episodes, SD of the
@@ -52,7 +58,7 @@ import numpy as np
 import residual_bench.benchmark as benchmark
 from residual_bench._resources import data_dir
 from residual_bench.agents import checkpoint
-from residual_bench.protocol import core, platform
+from residual_bench.protocol import core, platform, portable
 
 __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "run_curves", "collect",
            "default_out", "has_runs", "result_dates", "verify_curves", "budget_rule", "per_task", "run_key", "live_runs", "OutOfTime",
@@ -380,13 +386,37 @@ def _state_path(out, key):
     return os.path.join(out, "states", f"{key}.pkl")
 
 
+def _portable_path(out, key):
+    return os.path.join(out, "portable", f"{key}.msgpack")
+
+
 def has_state(out, key):
-    """Whether run ``key`` under ``out`` has a saved training state (it continues from it)."""
-    return os.path.exists(_state_path(out, key))
+    """Whether run ``key`` under ``out`` has a saved training state, local or portable
+    (it continues from it)."""
+    return os.path.exists(_state_path(out, key)) or os.path.exists(_portable_path(out, key))
 
 
 def _save_state(out, key, state, train_wall_s):
     checkpoint.atomic_pickle(_state_path(out, key), {"train_wall_s": float(train_wall_s), "state": state})
+    if portable.save(_portable_path(out, key), state, train_wall_s) is None and \
+            os.path.exists(_portable_path(out, key)):
+        os.unlink(_portable_path(out, key))     # an older one would continue from fewer steps
+
+
+def _load_state(out, key, spec, factory, log):
+    """Run ``key``'s saved state as ``{"train_wall_s", "state"}``: the local one, else
+    the portable one rebuilt for ``spec`` (its lineage); None when neither gives one
+    (a portable state that does not rebuild here is reported and ignored)."""
+    if os.path.exists(_state_path(out, key)):
+        with open(_state_path(out, key), "rb") as f:
+            return pickle.load(f)
+    try:
+        meta, arrays = portable.load(_portable_path(out, key))
+        log(f"[curves] {key}: no local training state; rebuilding its portable one ({meta['steps']} steps)")
+        return portable.rebuild(meta, arrays, spec, factory, log=lambda m: log(f"[curves] {key}: {m}"))
+    except (OSError, portable.PortableStateError) as exc:
+        log(f"[curves] {key}: its portable training state cannot be used here, so it starts from zero: {exc}")
+        return None
 
 
 def _lock_path(out, key):
@@ -444,18 +474,18 @@ def live_claims(out):
     return claims
 
 
-def _continuation(spec, out):
+def _continuation(spec, out, factory=None, log=print):
     """Where a run continues from: ``(source key, source status, checkpoints kept,
     their rows, saved state)`` -- the unfinished run itself, or the run of its
     lineage with the most checkpoints whose spec's checkpoints begin its own and
-    that no other live process holds -- among runs with a saved state; None to
-    start from zero."""
+    that no other live process holds -- among runs with a saved state (local, or
+    portable and rebuilt here); None to start from zero."""
     key, cps = spec["run_key"], list(spec["checkpoints"])
     runs_dir = os.path.join(out, "runs")
     lineage, best = None, None
     for name in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else ():
         k = name[:-5]
-        if not name.endswith(".json") or not os.path.exists(_state_path(out, k)):
+        if not name.endswith(".json") or not has_state(out, k):
             continue
         st = _status(out, k)
         theirs = list(st["spec"]["checkpoints"])
@@ -472,8 +502,9 @@ def _continuation(spec, out):
     if best is None:
         return None
     k, st = best
-    with open(_state_path(out, k), "rb") as f:
-        saved = pickle.load(f)
+    saved = _load_state(out, k, st["spec"], factory, log)
+    if saved is None:
+        return None
     at = saved["state"]["steps"]
     kept = [cp for cp in st["checkpoints_done"] if st["steps"][str(cp)] <= at]
     csv_path = os.path.join(runs_dir, f"{k}.csv")
@@ -493,7 +524,9 @@ def _take_over(out, key, source, status, rows):
     write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
     write_json(os.path.join(out, "runs", f"{key}.json"), status)
     _adopt_extras(out, key, status, source)
-    os.replace(_state_path(out, source), _state_path(out, key))
+    for path in (_state_path, _portable_path):
+        if os.path.exists(path(out, source)):
+            os.replace(path(out, source), path(out, key))
     for ext in (".json", ".csv"):
         path = os.path.join(out, "runs", f"{source}{ext}")
         if os.path.exists(path):
@@ -605,7 +638,7 @@ def run_curve(spec, out, log=print, deadline=None):
     label = f"{spec['env']}/{spec['mixture']}/{spec['representation']}/seed{spec['seed']}"
     expert_rets = cached_expert_returns(spec, out, log)
     factory = core.entry_point(spec)
-    cont = _continuation(spec, out)
+    cont = _continuation(spec, out, factory, log)
     if cont is not None:    # a run continues with the flat RG kernel it was made with, whatever new specs get
         spec = dict(spec, flat_rg_kernel=core.flat_rg_kernel_of(cont[1]["spec"]))
     public = {k: v for k, v in spec.items() if k not in ("submission_dir",)}
@@ -687,6 +720,8 @@ def run_curve(spec, out, log=print, deadline=None):
     status["complete"] = status["checkpoints_done"] == spec["checkpoints"]
     status["train_episodes"] = info["train_episodes"]
     write_json(os.path.join(out, "runs", f"{key}.json"), status)
+    if status["complete"] and os.path.exists(_portable_path(out, key)):
+        os.unlink(_portable_path(out, key))     # committed only while a run is unfinished
     return status
 
 
@@ -716,6 +751,12 @@ def _claim(out, key, spec=None):
     return None
 
 
+#: the time to rebuild a portable state's replay, as a share of the time its steps took to
+#: train (re-running env, expert and representation without learning; measured 0.24 on
+#: walker2d ``phase_action_rg2d_full_actmap``: 23.7 against 99.3 ms per step)
+REBUILD_SHARE = 0.3
+
+
 def _run_claimed(spec, out, log=print, deadline=None):
     """Run ``spec`` unless it is complete by now ("complete") or another live
     process holds its claim ("claimed"); "done" once run here; "out of time"
@@ -726,11 +767,15 @@ def _run_claimed(spec, out, log=print, deadline=None):
         return "complete"
     if deadline is not None:
         pace_s = pace(out, spec)
-        have = int(max(st.get("steps", {}).values(), default=0)) if st else 0
+        key = spec["run_key"]
+        have = int(max(st.get("steps", {}).values(), default=0)) if st and has_state(out, key) else 0
         nxt = [c for c in spec["checkpoints"] if c > have]
-        if pace_s is not None and nxt and time.time() + pace_s * (nxt[0] - have) > deadline:
+        # a portable state is rebuilt first: its steps re-run without learning
+        rebuild = REBUILD_SHARE * have if have and not os.path.exists(_state_path(out, key)) else 0.0
+        need = pace_s * (nxt[0] - have + rebuild) if pace_s is not None and nxt else None
+        if need is not None and time.time() + need > deadline:
             log(f"[curves] not started: {spec['env']}/{spec['representation']}/seed{spec['seed']} would reach "
-                f"{nxt[0]} steps in ~{pace_s * (nxt[0] - have) / 60:.0f} min, "
+                f"{nxt[0]} steps in ~{need / 60:.0f} min, "
                 f"{max(0.0, deadline - time.time()) / 60:.0f} min are left")
             return "out of time"
     lock = _claim(out, spec["run_key"], spec)
