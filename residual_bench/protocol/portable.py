@@ -158,13 +158,13 @@ def rebuild(meta, arrays, spec, factory=None, log=None):
     t, episodes = 0, 0
     while t < n:
         ts = train_env.reset()
-        last = ts.observation
+        agent.observe_first(ts)
         while not ts.last():
             if t >= n:
                 raise PortableStateError(f"the record ends inside episode {episodes} (after {n} transitions); "
                                          "a state is taken at an episode boundary")
             if cfg.random_warmup and len(replay) < cfg.min_replay_size:
-                a = agent._rng.uniform(-1.0, 1.0, size=agent._low.shape)   # as SACAgent.select_action draws it
+                a = agent.select_action(ts.observation)     # a warm-up draw from the agent's generator
                 if not _bits_equal(a.astype(actions.dtype), actions[t]):
                     raise PortableStateError(f"transition {t}: the warm-up action drawn again is not the one "
                                              "recorded (another seed or generator)")
@@ -178,8 +178,7 @@ def rebuild(meta, arrays, spec, factory=None, log=None):
                     f"discount {float(ts.discount)!r}; the run recorded {float(rewards[t])!r}, "
                     f"{float(discounts[t])!r} -- this platform simulates differently, so the run cannot "
                     "continue here")
-            replay.add(last, a, ts.reward, ts.discount, ts.observation)
-            last = ts.observation
+            agent.observe(a, ts)                        # the replay's add, as in training
             t += 1
         episodes += 1
     if episodes != meta["episodes"] or t != meta["steps"]:
