@@ -195,3 +195,19 @@ def test_plan_cli_prints_the_table_and_the_commands(folder, capsys):
     assert "# core 1" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="unknown env"):
         main(["plan", "--out", out, "--envs", "cheetah"])
+
+
+def test_a_continue_from_a_portable_state_alone_counts_its_rebuild(folder):
+    """A run whose only state is the committed portable one re-runs its steps first
+    (``curves.REBUILD_SHARE`` of their cost): its minutes count that; a local state's do not."""
+    out, _, _ = folder
+    local = {it["baseline"]: it for it in plan.board_plan(out, envs=["hopper"])}["action_rg"]
+    assert local["continue"] == {1: 50_000} and local["rebuild_steps"] == 0
+    os.unlink(os.path.join(out, "states", "arg1.pkl"))
+    os.makedirs(os.path.join(out, "portable"))
+    open(os.path.join(out, "portable", "arg1.msgpack"), "wb").close()
+    assert curves.has_state(out, "arg1") and not curves.has_local_state(out, "arg1")
+    arg = {it["baseline"]: it for it in plan.board_plan(out, envs=["hopper"])}["action_rg"]
+    assert arg["continue"] == {1: 50_000} and arg["train_steps"] == local["train_steps"]
+    assert arg["rebuild_steps"] == round(curves.REBUILD_SHARE * 50_000)
+    assert arg["train_min"] == pytest.approx(0.01 * (50_000 + CP + curves.REBUILD_SHARE * 50_000) / 60)

@@ -390,10 +390,16 @@ def _portable_path(out, key):
     return os.path.join(out, "portable", f"{key}.msgpack")
 
 
+def has_local_state(out, key):
+    """Whether run ``key`` under ``out`` has its training state in ``states/`` (it
+    continues at once; a portable state alone is rebuilt first)."""
+    return os.path.exists(_state_path(out, key))
+
+
 def has_state(out, key):
     """Whether run ``key`` under ``out`` has a saved training state, local or portable
     (it continues from it)."""
-    return os.path.exists(_state_path(out, key)) or os.path.exists(_portable_path(out, key))
+    return has_local_state(out, key) or os.path.exists(_portable_path(out, key))
 
 
 def _save_state(out, key, state, train_wall_s):
@@ -771,7 +777,7 @@ def _run_claimed(spec, out, log=print, deadline=None):
         have = int(max(st.get("steps", {}).values(), default=0)) if st and has_state(out, key) else 0
         nxt = [c for c in spec["checkpoints"] if c > have]
         # a portable state is rebuilt first: its steps re-run without learning
-        rebuild = REBUILD_SHARE * have if have and not os.path.exists(_state_path(out, key)) else 0.0
+        rebuild = REBUILD_SHARE * have if have and not has_local_state(out, key) else 0.0
         need = pace_s * (nxt[0] - have + rebuild) if pace_s is not None and nxt else None
         if need is not None and time.time() + need > deadline:
             log(f"[curves] not started: {spec['env']}/{spec['representation']}/seed{spec['seed']} would reach "

@@ -13,7 +13,10 @@ the missing ones need:
 * ``running``: seeds a live process is training now (counted, not planned), also
   before their first checkpoint, from the claim naming the run (``curves.live_claims``);
 * ``continue``: ``{seed: steps}`` of runs short of the checkpoint with a saved
-  training state (``curves`` continues them), the furthest first;
+  training state (``curves`` continues them), the furthest first; a state that is
+  only portable (``portable/<key>.msgpack``, none in ``states/``) is rebuilt first,
+  which re-runs its steps without learning: ``rebuild_steps`` counts that cost in
+  training steps (``curves.REBUILD_SHARE`` of each), and the minutes include it;
 * ``restart``: seeds of runs short of it without a state (they train from zero,
   e.g. a finished run whose state is gone, for a longer checkpoint);
 * ``new``: seeds to start (the smallest numbers no run of the row uses);
@@ -186,7 +189,7 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
             mixture, representation = _baseline(baseline, version)
             item = {"env": env, "baseline": baseline, "mixture": mixture, "checkpoint": checkpoint,
                     "done": [], "evaluate": {}, "continue": {}, "restart": [], "new": [], "running": []}
-            used = set()
+            used, portable_only = set(), {}
             for key, st in statuses.items():
                 spec = st["spec"]
                 if not _of_row(spec, env, baseline, mixture, version):
@@ -208,7 +211,9 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
                     continue              # a run that never stops at this checkpoint
                 elif curves.has_state(out, key):
                     steps = max((int(v) for v in st.get("steps", {}).values()), default=0)
-                    item["continue"][seed] = max(steps, item["continue"].get(seed, 0))
+                    if steps >= item["continue"].get(seed, 0):
+                        item["continue"][seed] = steps
+                        portable_only[seed] = not curves.has_local_state(out, key)
                 else:
                     item["restart"].append(seed)
             for c in claims.values():
@@ -228,12 +233,14 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
             item["short"] = max(0, seeds - len(item["done"]))
             item["train_steps"] = (sum(checkpoint - s for s in item["continue"].values())
                                    + checkpoint * (len(item["restart"]) + len(item["new"])))
+            item["rebuild_steps"] = int(round(sum(curves.REBUILD_SHARE * s for seed, s in item["continue"].items()
+                                                  if portable_only.get(seed))))
             trained = len(item["continue"]) + len(item["restart"]) + len(item["new"]) + len(item["running"])
             item["episodes_missing"] = (sum(item["evaluate"].values())
                                         + trained * (len(need) - while_training))
             rate, how = _train_pace(paces, env, representation)
             item["train_estimate"] = how if item["train_steps"] else "measured"
-            item["train_min"] = (rate * item["train_steps"] / 60 if rate is not None else None) \
+            item["train_min"] = (rate * (item["train_steps"] + item["rebuild_steps"]) / 60 if rate is not None else None) \
                 if item["train_steps"] else 0.0
             item["eval_min"] = (eval_pace * item["episodes_missing"] / 60 if eval_pace is not None else None) \
                 if item["episodes_missing"] else 0.0
