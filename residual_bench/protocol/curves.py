@@ -763,6 +763,14 @@ def _claim(out, key, spec=None):
 REBUILD_SHARE = 0.3
 
 
+def rebuild_steps(out, key, steps):
+    """The cost, in training steps, of rebuilding run ``key``'s state before it
+    continues from ``steps``: :data:`REBUILD_SHARE` of them where its only state is
+    the portable one (its replay is re-run without learning), 0 where it has a local
+    state or none."""
+    return REBUILD_SHARE * steps if steps and not has_local_state(out, key) else 0.0
+
+
 def _run_claimed(spec, out, log=print, deadline=None):
     """Run ``spec`` unless it is complete by now ("complete") or another live
     process holds its claim ("claimed"); "done" once run here; "out of time"
@@ -776,9 +784,7 @@ def _run_claimed(spec, out, log=print, deadline=None):
         key = spec["run_key"]
         have = int(max(st.get("steps", {}).values(), default=0)) if st and has_state(out, key) else 0
         nxt = [c for c in spec["checkpoints"] if c > have]
-        # a portable state is rebuilt first: its steps re-run without learning
-        rebuild = REBUILD_SHARE * have if have and not has_local_state(out, key) else 0.0
-        need = pace_s * (nxt[0] - have + rebuild) if pace_s is not None and nxt else None
+        need = pace_s * (nxt[0] - have + rebuild_steps(out, key, have)) if pace_s is not None and nxt else None
         if need is not None and time.time() + need > deadline:
             log(f"[curves] not started: {spec['env']}/{spec['representation']}/seed{spec['seed']} would reach "
                 f"{nxt[0]} steps in ~{need / 60:.0f} min, "

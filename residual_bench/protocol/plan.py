@@ -16,7 +16,7 @@ the missing ones need:
   training state (``curves`` continues them), the furthest first; a state that is
   only portable (``portable/<key>.msgpack``, none in ``states/``) is rebuilt first,
   which re-runs its steps without learning: ``rebuild_steps`` counts that cost in
-  training steps (``curves.REBUILD_SHARE`` of each), and the minutes include it;
+  training steps (``curves.rebuild_steps``), and the minutes include it;
 * ``restart``: seeds of runs short of it without a state (they train from zero,
   e.g. a finished run whose state is gone, for a longer checkpoint);
 * ``new``: seeds to start (the smallest numbers no run of the row uses);
@@ -189,7 +189,7 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
             mixture, representation = _baseline(baseline, version)
             item = {"env": env, "baseline": baseline, "mixture": mixture, "checkpoint": checkpoint,
                     "done": [], "evaluate": {}, "continue": {}, "restart": [], "new": [], "running": []}
-            used, portable_only = set(), {}
+            used, rebuild = set(), {}
             for key, st in statuses.items():
                 spec = st["spec"]
                 if not _of_row(spec, env, baseline, mixture, version):
@@ -213,7 +213,7 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
                     steps = max((int(v) for v in st.get("steps", {}).values()), default=0)
                     if steps >= item["continue"].get(seed, 0):
                         item["continue"][seed] = steps
-                        portable_only[seed] = not curves.has_local_state(out, key)
+                        rebuild[seed] = curves.rebuild_steps(out, key, steps)
                 else:
                     item["restart"].append(seed)
             for c in claims.values():
@@ -233,8 +233,7 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
             item["short"] = max(0, seeds - len(item["done"]))
             item["train_steps"] = (sum(checkpoint - s for s in item["continue"].values())
                                    + checkpoint * (len(item["restart"]) + len(item["new"])))
-            item["rebuild_steps"] = int(round(sum(curves.REBUILD_SHARE * s for seed, s in item["continue"].items()
-                                                  if portable_only.get(seed))))
+            item["rebuild_steps"] = int(round(sum(rebuild[seed] for seed in item["continue"])))
             trained = len(item["continue"]) + len(item["restart"]) + len(item["new"]) + len(item["running"])
             item["episodes_missing"] = (sum(item["evaluate"].values())
                                         + trained * (len(need) - while_training))
