@@ -434,21 +434,30 @@ def _lock_path(out, key):
 EMPTY_LOCK_GRACE_S = 10.0
 
 
-def _live_holder(path):
-    """The pid in lock file ``path`` if that process is alive; None when there is no
-    such file or its process is gone. A file with no valid pid is held (as pid -1)
-    for ``EMPTY_LOCK_GRACE_S`` after it was made, then stale."""
+def _read_lock(path):
+    """``(pid, lines)`` of lock file ``path``: ``pid`` that of its live holder, else None
+    (no such file, or its process is gone); ``lines`` the file's lines as read that once
+    (the pid, then what is run). A file with no valid pid is held (as pid -1) for
+    ``EMPTY_LOCK_GRACE_S`` after it was made, then stale."""
+    pid, lines = None, []
     try:
-        text = (open(path).read().splitlines() or [""])[0].strip()   # the pid; then what is run
+        lines = open(path).read().splitlines()
+        text = (lines or [""])[0].strip()
         pid = int(text) if text.isdigit() else 0
         if pid <= 0:   # never os.kill(0, 0): that signals our own process group and always succeeds
-            return -1 if time.time() - os.path.getmtime(path) < EMPTY_LOCK_GRACE_S else None
+            return (-1 if time.time() - os.path.getmtime(path) < EMPTY_LOCK_GRACE_S else None), lines
         os.kill(pid, 0)
-        return pid
+        return pid, lines
     except PermissionError:   # alive, another user's
-        return pid
+        return pid, lines
     except (ProcessLookupError, FileNotFoundError):
-        return None
+        return None, lines
+
+
+def _live_holder(path):
+    """The pid in lock file ``path`` if that process is alive; None when there is no
+    such file or its process is gone (:func:`_read_lock`)."""
+    return _read_lock(path)[0]
 
 
 def held_by_other(out, key):
@@ -469,14 +478,15 @@ def live_claims(out):
     runs_dir = os.path.join(out, "runs")
     claims = {}
     for name in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else ():
-        key = name[:-5]
-        if not name.endswith(".lock") or not held_by_other(out, key):
+        if not name.endswith(".lock"):
+            continue
+        pid, lines = _read_lock(os.path.join(runs_dir, name))    # read once: holder and fields agree
+        if pid is None or pid == os.getpid():
             continue
         try:
-            lines = open(os.path.join(runs_dir, name)).read().splitlines()
-            claims[key] = json.loads(lines[1]) if len(lines) > 1 else {}
-        except (OSError, ValueError):
-            claims[key] = {}
+            claims[name[:-5]] = json.loads(lines[1]) if len(lines) > 1 else {}
+        except ValueError:
+            claims[name[:-5]] = {}
     return claims
 
 
