@@ -74,6 +74,7 @@ def test_more_episodes_add_evaluation_seeds_on_every_task_and_leave_the_curve_al
     got = curve_evals.evaluate_more(out, ["eval-fixed"], episodes=2, log=lambda m: None)
     n_fixed = len([t for t in suite("v2/eval-fixed") if t.startswith("hopper/")])
     assert got["episodes"] == 2 * n_fixed - 1                 # every task x 2 seeds, less the one it had
+    assert got["runs"] == 1                                   # one run checkpoint, in two seed groups
     later = _rows(f"{out}/evals/{one['run_key']}.csv")
     during = _rows(f"{tmp_path}/full/runs/{full['run_key']}.csv")
     shared = [k for k in later if k in during]

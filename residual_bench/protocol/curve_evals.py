@@ -122,8 +122,8 @@ def evaluate_more(out, suites, *, checkpoints=None, envs=None, representations=N
                 os.makedirs(os.path.dirname(js), exist_ok=True)
                 curves.write_csv(cs, curves.EPISODE_COLUMNS, ext_rows)   # episodes first: the json names them
                 curves.write_json(js, ext)
-                added_runs += 1
                 added_eps += len(eps)
                 log(f"[curves] {label} @ {cp}: evaluated on {len(tasks)} more task(s) x {len(eval_seeds)} "
                     f"seed(s) in {time.time() - t0:.0f}s")
+            added_runs += 1        # one run checkpoint, however many seed groups its tasks took
     return {"runs": added_runs, "episodes": added_eps}
