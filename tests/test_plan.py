@@ -2,8 +2,6 @@
 
 import json
 import os
-import subprocess
-import sys
 
 import pytest
 
@@ -151,10 +149,8 @@ def test_a_run_claimed_before_its_first_checkpoint_counts_as_running(folder):
     with open(lock, "w") as f:                            # a torn second line: held, fields unknown
         f.write(f"{os.getppid()}\n{fields[:7]}")
     assert curves.live_claims(out)["rg0"] == {}
-    gone = subprocess.Popen([sys.executable, "-c", "pass"])
-    gone.wait()
     with open(lock, "w") as f:                            # its process is gone: no claim at all
-        f.write(f"{gone.pid}\n{fields}")
+        f.write(f"999999999\n{fields}")
     assert "rg0" not in curves.live_claims(out)
     os.unlink(lock)
     assert set(curves.live_claims(out)) == {"orc0"}      # the fixture's oracle, claimed with its status
