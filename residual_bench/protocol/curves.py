@@ -480,13 +480,14 @@ def live_claims(out):
     for name in sorted(os.listdir(runs_dir)) if os.path.isdir(runs_dir) else ():
         if not name.endswith(".lock"):
             continue
+        key = name[:-5]
         pid, lines = _read_lock(os.path.join(runs_dir, name))    # read once: holder and fields agree
         if pid is None or pid == os.getpid():
             continue
         try:
-            claims[name[:-5]] = json.loads(lines[1]) if len(lines) > 1 else {}
+            claims[key] = json.loads(lines[1]) if len(lines) > 1 else {}
         except ValueError:
-            claims[name[:-5]] = {}
+            claims[key] = {}
     return claims
 
 
