@@ -323,6 +323,30 @@ def test_a_lock_without_a_pid_is_stale_once_its_writer_had_time(tmp_path):
     assert curves._claim(out, "k") == lock and open(lock).read() == str(os.getpid())
 
 
+def test_a_lock_this_process_may_not_read_is_held_not_taken_over(tmp_path, monkeypatch):
+    """Another user's lock, unreadable here (root reads everything, so the refusal is
+    simulated): its holder cannot be told, so the run is left to it, never unlinked."""
+    import builtins
+    import os
+
+    out = str(tmp_path / "c")
+    os.makedirs(os.path.join(out, "runs"))
+    lock = curves._lock_path(out, "k")
+    with open(lock, "w") as f:
+        f.write("999999999")                 # would be stale, were it readable
+    real_open = builtins.open
+
+    def refuse(path, *a, **kw):
+        if os.fspath(path) == lock:
+            raise PermissionError(13, "Permission denied", lock)
+        return real_open(path, *a, **kw)
+
+    monkeypatch.setattr(builtins, "open", refuse)
+    assert curves._read_lock(lock) == (-1, [])
+    assert curves.held_by_other(out, "k") and curves.live_claims(out) == {"k": {}}
+    assert curves._claim(out, "k") is None and os.path.exists(lock)
+
+
 def test_collect_never_pools_two_recipes_of_one_representation(tmp_path):
     import os
 

@@ -438,20 +438,31 @@ def _read_lock(path):
     """``(pid, lines)`` of lock file ``path``: ``pid`` that of its live holder, else None
     (no such file, or its process is gone); ``lines`` the file's lines as read that once
     (the pid, then what is run). A file with no valid pid is held (as pid -1) for
-    ``EMPTY_LOCK_GRACE_S`` after it was made, then stale."""
-    pid, lines = None, []
+    ``EMPTY_LOCK_GRACE_S`` after it was made, then stale. A file this process may not
+    read (another user's) is held (as pid -1): its holder cannot be told, so its claim
+    is never taken over."""
     try:
-        lines = open(path).read().splitlines()
-        text = (lines or [""])[0].strip()
-        pid = int(text) if text.isdigit() else 0
-        if pid <= 0:   # never os.kill(0, 0): that signals our own process group and always succeeds
-            return (-1 if time.time() - os.path.getmtime(path) < EMPTY_LOCK_GRACE_S else None), lines
+        with open(path) as f:
+            lines = f.read().splitlines()
+    except FileNotFoundError:
+        return None, []
+    except PermissionError:
+        return -1, []
+    text = (lines or [""])[0].strip()
+    pid = int(text) if text.isdigit() else 0
+    if pid <= 0:   # never os.kill(0, 0): that signals our own process group and always succeeds
+        try:
+            fresh = time.time() - os.path.getmtime(path) < EMPTY_LOCK_GRACE_S
+        except FileNotFoundError:
+            return None, lines
+        return (-1 if fresh else None), lines
+    try:
         os.kill(pid, 0)
-        return pid, lines
     except PermissionError:   # alive, another user's
-        return pid, lines
-    except (ProcessLookupError, FileNotFoundError):
+        pass
+    except ProcessLookupError:
         return None, lines
+    return pid, lines
 
 
 def _live_holder(path):
