@@ -167,8 +167,14 @@ def test_a_pace_scaled_from_another_env_uses_the_ratio_of_representations_of_its
     # a flat representation is scaled by the flat ones only
     rate, how = plan._train_pace(paces, "walker2d", "history")
     assert how == "scaled from hopper" and rate == pytest.approx(0.013 * 1.05)
+    # a BiLSTM measured on hopper only: scaled by the CNN's ratio (both read K C^2 per step), not the flat one
+    paces[("hopper", "action_rg2d_seq")] = [0.067]
+    rate, how = plan._train_pace(paces, "walker2d", "action_rg2d_seq")
+    assert how == "scaled from hopper" and rate == pytest.approx(0.067 * 3.0)
     # no CNN measured on both envs: every shared representation counts, as before
     del paces[("walker2d", "action_rg2d_full")]
+    rate, _ = plan._train_pace(paces, "walker2d", "action_rg2d_seq")
+    assert rate == pytest.approx(0.067 * 1.05)
     rate, _ = plan._train_pace(paces, "walker2d", "phase_action_rg2d_full_actmap")
     assert rate == pytest.approx(0.024 * 1.05)
     assert plan._cost_family("action_rg2d_seq") == "action_rg2d_seq"

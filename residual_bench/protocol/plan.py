@@ -27,8 +27,9 @@ continued, restarted and new seeds only as many as the row still needs for
 Cost estimates are measured, never assumed: training minutes are the pace
 (wall seconds per training step, evaluation included) of the folder's runs of
 the same env and representation (``curves.pace``), else its pace on another env
-scaled by the two envs' ratio over representations of its cost family (a CNN's
-cost grows with the env's channels, a flat feature's barely; marked ``≈``), else the
+scaled by the two envs' ratio over representations of its cost family, else of the
+other tensor family (a CNN's or a BiLSTM's cost grows with the env's channels, a flat
+feature's barely; marked ``≈``), else the
 fastest of the env's other representations -- a lower bound, marked ``>=`` -- else unknown; evaluation
 minutes are the wall time per paired episode of the env's later evaluations
 recorded in the folder (``evals/*.json``). :func:`plan_commands` gives the
@@ -108,27 +109,39 @@ def _cost_family(rep):
     return next((b for b in COST_BLOCKS if b in blocks), "flat")
 
 
+def _kinship(rep, other):
+    """How alike in cost two representations are: 2 of one cost family
+    (:func:`_cost_family`), 1 both of a tensor family (:data:`COST_BLOCKS`: a CNN's
+    and a BiLSTM's input both grow as K C^2 with the env's channels), else 0."""
+    a, b = _cost_family(rep), _cost_family(other)
+    if a is None or b is None:
+        return 0
+    return 2 if a == b else int(a in COST_BLOCKS and b in COST_BLOCKS)
+
+
 def _train_pace(paces, env, rep):
     """``(seconds per training step, how)`` for ``rep`` on ``env`` from ``paces``
     (``curves.run_paces``): "measured" (its runs' median); else "scaled from E" --
     its median on env E times the median ratio env / E over the representations
-    measured on both, only those of ``rep``'s cost family (:func:`_cost_family`:
-    a CNN's cost grows with the env's channels as a flat feature's does not) where
-    there are any (E: the env sharing the most of them); else "lower bound" (the
-    env's fastest representation); else ``(None, "unknown")``."""
+    measured on both, only the closest in cost (:func:`_kinship`: those of ``rep``'s
+    cost family, else those of the other tensor family for a tensor representation,
+    else all: a tensor encoder's cost grows with the env's channels as a flat
+    feature's does not) (E: the env sharing the closest, then the most of them); else
+    "lower bound" (the env's fastest representation); else ``(None, "unknown")``."""
     med = {k: float(np.median(v)) for k, v in paces.items()}
     if (env, rep) in med:
         return med[(env, rep)], "measured"
-    family = _cost_family(rep)
     best = None
     for (other, r), rate in sorted(med.items()):
         if r != rep or other == env:
             continue
         common = [x for (e, x) in med if e == env and (other, x) in med]
-        alike = [x for x in common if family is not None and _cost_family(x) == family]
-        use = alike or common
-        rank = (bool(alike), len(use))
-        if use and (best is None or rank > best[0]):
+        if not common:
+            continue
+        level = max(_kinship(rep, x) for x in common)
+        use = [x for x in common if _kinship(rep, x) == level]
+        rank = (level, len(use))
+        if best is None or rank > best[0]:
             ratio = float(np.median([med[(env, x)] / med[(other, x)] for x in use]))
             best = (rank, rate * ratio, other)
     if best is not None:
