@@ -10,6 +10,8 @@ the encoder ``make_encoder`` gives it (as ``protocol.core.train_residual`` build
   action_rg2d_full conv (v1)   + the (K, C, C) tensor, v1 CNN (``kind="conv"``)
   action_rg2d_full band        + the (K, C, C) tensor, default band CNN
   action_rg2d_seq bilstm (v1)  + the (S, K, C, C) sequence, v1 BiLSTM (``kind="conv"``)
+  action_rg2d_seq bilstm x^T g the same, its embedding's kernel gradient as XLA computes it
+                               for a plain ``nn.Dense`` (the v1 BiLSTM before ``wide_input_dot``)
   action_rg2d_seq mix          + the (S, K, C, C) sequence, default per-step embedding + temporal mixing
 
 Two per-training-step costs of each agent are timed:
@@ -47,7 +49,7 @@ benchmark is about. Goals (issue 10, item 1), per training step:
 ``action_rg`` <= 2x raw, ``action_rg2d_full`` <= 2x raw, ``action_rg2d_seq`` <= 3x raw.
 
     python benchmarks/encoder_speed.py [--envs walker2d,ant] [--rounds 5] [--updates 20] [--acts 50]
-                                       [--floor] [--no-v1] [--end-to-end 50]
+                                       [--floor] [--no-v1] [--end-to-end 50] [--variants LABELS]
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ import residual_bench as rb  # noqa: E402
 from residual_bench.agents import make_environment_spec  # noqa: E402
 from residual_bench.agents.sac import SACAgent  # noqa: E402
 from residual_bench.features import RepresentationEnv  # noqa: E402
-from residual_bench.features.encoders import FLAT_KEYS, make_encoder  # noqa: E402
+from residual_bench.features.encoders import FLAT_KEYS, RGBiLSTM, make_encoder  # noqa: E402
 from residual_bench.protocol.core import residual_config  # noqa: E402
 
 TENSOR_KEYS = ("rg2d", "rg2d_seq")
@@ -100,6 +102,22 @@ def read_only(spec):
     return ReadOnlyEncoder(tuple(spec))
 
 
+class PlainGradBiLSTMEncoder(nn.Module):
+    """The v1 BiLSTM encoder with the plain ``nn.Dense`` embedding it had before its
+    kernel gradient became ``g^T x`` (:func:`encoders.wide_input_dot`): the reference."""
+
+    keys: tuple
+
+    @nn.compact
+    def __call__(self, obs):
+        return jnp.concatenate([RGBiLSTM(name="rg2d_bilstm", embed_dot=jax.lax.dot_general)(obs[k].astype(jnp.float32))
+                                if k == "rg2d_seq" else obs[k].astype(jnp.float32) for k in self.keys], axis=-1)
+
+
+def plain_grad_bilstm(spec):
+    return PlainGradBiLSTMEncoder(tuple(make_encoder(spec, kind="conv").keys))
+
+
 # (label, representation, encoder factory, goal in x raw, v1?, floor?)
 VARIANTS = (
     ("raw", "raw", make_encoder, None, False, False),
@@ -108,6 +126,7 @@ VARIANTS = (
     ("action_rg2d_full band", "action_rg2d_full", make_encoder, 2.0, False, False),
     ("action_rg2d_full read floor", "action_rg2d_full", read_only, None, False, True),
     ("action_rg2d_seq bilstm (v1)", "action_rg2d_seq", lambda s: make_encoder(s, kind="conv"), None, True, False),
+    ("action_rg2d_seq bilstm x^T g", "action_rg2d_seq", plain_grad_bilstm, None, True, False),
     ("action_rg2d_seq mix", "action_rg2d_seq", make_encoder, 3.0, False, False),
     ("action_rg2d_seq read floor", "action_rg2d_seq", read_only, None, False, True),
 )
@@ -278,9 +297,17 @@ def main():
     ap.add_argument("--no-v1", action="store_true", help="skip the v1 encoders (they take minutes to compile)")
     ap.add_argument("--end-to-end", type=int, default=0, metavar="N",
                     help="also time N training-loop steps per round (env, features, replay included)")
+    ap.add_argument("--variants", default=None, metavar="LABELS",
+                    help="comma-separated labels (or their beginnings) to time; raw, the reference, always")
     args = ap.parse_args()
     variants = [(label, rep, f, goal) for label, rep, f, goal, v1, floor in VARIANTS
                 if (args.floor or not floor) and not (args.no_v1 and v1)]
+    if args.variants:
+        want = [w.strip() for w in args.variants.split(",") if w.strip()]
+        unknown = [w for w in want if not any(label.startswith(w) for label, *_ in VARIANTS)]
+        if unknown:
+            ap.error(f"--variants: no variant label begins with {unknown}; labels: {[v[0] for v in VARIANTS]}")
+        variants = [v for v in variants if v[0] == "raw" or any(v[0].startswith(w) for w in want)]
     print(f"python {' '.join(sys.argv)}")
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPUs, load average "
           f"{os.getloadavg()[0]:.1f}; ratios are measured in one run on this machine: compare ratios", flush=True)

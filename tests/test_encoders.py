@@ -207,3 +207,33 @@ def test_sac_agent_learns_through_the_fast_encoders():
             assert any(moved), enc
     a = agent.select_action(obs())
     assert a.shape == (2,) and np.all(np.abs(a) <= 1)
+
+
+def test_the_bilstm_embedding_is_a_dense_layer_with_a_faster_kernel_gradient():
+    """RGBiLSTM's embedding keeps nn.Dense's parameters (names, shapes, init) and its
+    forward values exactly; only the kernel gradient is computed another way (g^T x,
+    then transposed), equal up to float rounding."""
+    import flax.linen as nn
+
+    class PlainDense(nn.Module):      # the v1 BiLSTM as it was written, with a plain nn.Dense
+        @nn.compact
+        def __call__(self, x):
+            s = x.shape[-4]
+            x = nn.relu(nn.Dense(64)(x.reshape((-1, s, int(np.prod(x.shape[-3:]))))))
+            y = nn.Bidirectional(nn.RNN(nn.OptimizedLSTMCell(32)), nn.RNN(nn.OptimizedLSTMCell(32)))(x)
+            return jnp.concatenate([y[:, -1, :32], y[:, 0, 32:]], axis=-1)
+
+    x = jnp.asarray(np.random.default_rng(10).standard_normal((4, 3, 2, 6, 6)), jnp.float32)
+    new, old = E.RGBiLSTM(), PlainDense()
+    pn, po = new.init(jax.random.PRNGKey(1), x), old.init(jax.random.PRNGKey(1), x)
+    assert jax.tree_util.tree_structure(pn) == jax.tree_util.tree_structure(po)
+    for a, b in zip(jax.tree_util.tree_leaves(pn), jax.tree_util.tree_leaves(po)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(np.asarray(jax.jit(new.apply)(pn, x)), np.asarray(jax.jit(old.apply)(po, x)))
+    gn = jax.jit(jax.grad(lambda p: jnp.sum(jnp.sin(new.apply(p, x)))))(pn)
+    go = jax.jit(jax.grad(lambda p: jnp.sum(jnp.sin(old.apply(p, x)))))(po)
+    for a, b in zip(jax.tree_util.tree_leaves(gn), jax.tree_util.tree_leaves(go)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    assert float(jnp.max(jnp.abs(gn["params"]["Dense_0"]["kernel"]))) > 0
+    with pytest.raises(ValueError, match="dense layer's dot"):
+        E.wide_input_dot(jnp.ones((2, 3)), jnp.ones((2, 4)), (((0,), (0,)), ((), ())))

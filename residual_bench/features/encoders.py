@@ -81,13 +81,23 @@ a raw update (``encoder_speed.py --floor``), and a learned first layer also
 reads it in its two weight gradients. Fewer passes need the learner's help: one first layer
 shared by actor and critic (SAC-AE style), or the policy's and critic's
 first-layer matmuls on the same input merged into one.
+
+The v1 BiLSTM (the encoder v1 and v2 train with) keeps its parameters and its
+forward values, but its embedding's kernel gradient is computed as ``g^T x`` and
+only then transposed (:func:`wide_input_dot`, 2026-12-24): one SAC update on one
+core of the Zen-3 EPYC went from 186 to 131 ms on ant and from 94 to 81 ms on
+walker2d (``benchmarks/encoder_speed.py --variants "action_rg2d_seq bilstm"``, the
+old gradient as the ``bilstm x^T g`` row). Training stays deterministic per seed,
+but not bit-identical to the code before: the gradient's sums run in another order.
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+import functools
+from typing import Callable, Sequence
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 FLAT_KEYS = ("observation", "expert_action", "features")
@@ -123,17 +133,54 @@ class RGCNN(nn.Module):
         return x.reshape(lead + (self.out,))
 
 
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def wide_input_dot(x, kernel, dimension_numbers, precision=None):
+    """``lax.dot_general`` of a dense layer (``x (..., in)``, ``kernel (in, out)``), its
+    forward pass the very same op, its kernel gradient computed as ``g^T x`` (out, in)
+    and only then transposed: for a wide input and a narrow output XLA:CPU's ``x^T g``
+    is ~1.7x slower (ant's BiLSTM embedding, 2048 x 4096 into 64: 44 against 27 ms),
+    and left to itself XLA folds the transpose back into the matmul, hence the
+    optimization barrier. The ``dot_general`` of :class:`RGBiLSTM`'s embedding: its
+    parameters, names and forward values stay those of ``nn.Dense``."""
+    if dimension_numbers != (((x.ndim - 1,), (0,)), ((), ())):
+        raise ValueError(f"wide_input_dot is a dense layer's dot (x's last axis with the kernel's first, "
+                         f"no batch axes), got dimension numbers {dimension_numbers}")
+    return jax.lax.dot_general(x, kernel, dimension_numbers, precision=precision)
+
+
+def _wide_input_dot_fwd(x, kernel, dimension_numbers, precision):
+    return wide_input_dot(x, kernel, dimension_numbers, precision), (x, kernel)
+
+
+def _wide_input_dot_bwd(dimension_numbers, precision, res, g):
+    x, kernel = res
+    lead = tuple(range(x.ndim - 1))
+    g_t_x = jax.lax.dot_general(g, x, ((lead, lead), ((), ())), precision=precision)   # (out, in)
+    d_kernel = jax.lax.optimization_barrier(g_t_x).T
+    d_x = jax.lax.dot_general(g, kernel, (((g.ndim - 1,), (1,)), ((), ())), precision=precision)
+    return d_x, d_kernel
+
+
+wide_input_dot.defvjp(_wide_input_dot_fwd, _wide_input_dot_bwd)
+
+
 class RGBiLSTM(nn.Module):
-    """Bidirectional LSTM over a sequence of RG tensors (S, K, C, C) (the v1 encoder)."""
+    """Bidirectional LSTM over a sequence of RG tensors (S, K, C, C) (the v1 encoder).
+
+    Its per-step embedding is ``nn.Dense`` with the kernel gradient of
+    :func:`wide_input_dot` (same parameters and forward values, a faster backward);
+    ``embed_dot=jax.lax.dot_general`` gives the plain ``nn.Dense`` it replaced
+    (``benchmarks/encoder_speed.py`` times both)."""
 
     embed: int = 64
     hidden: int = 32
+    embed_dot: Callable = wide_input_dot
 
     @nn.compact
     def __call__(self, x):                      # (..., S, K, C, C)
         lead, s = x.shape[:-4], x.shape[-4]
         x = x.reshape((-1, s, x.shape[-3] * x.shape[-2] * x.shape[-1]))
-        x = nn.relu(nn.Dense(self.embed)(x))
+        x = nn.relu(nn.Dense(self.embed, dot_general=self.embed_dot)(x))
         bi = nn.Bidirectional(nn.RNN(nn.OptimizedLSTMCell(self.hidden)),
                               nn.RNN(nn.OptimizedLSTMCell(self.hidden)))
         y = bi(x)                               # (B, S, 2 hidden)
