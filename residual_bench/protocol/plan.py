@@ -138,8 +138,9 @@ def _train_pace(paces, env, rep):
         common = [x for (e, x) in med if e == env and (other, x) in med]
         if not common:
             continue
-        level = max(_kinship(rep, x) for x in common)
-        use = [x for x in common if _kinship(rep, x) == level]
+        kin = {x: _kinship(rep, x) for x in common}
+        level = max(kin.values())
+        use = [x for x in common if kin[x] == level]
         rank = (level, len(use))
         if best is None or rank > best[0]:
             ratio = float(np.median([med[(env, x)] / med[(other, x)] for x in use]))
