@@ -429,8 +429,9 @@ def build_parser():
                          "in one program per step (results bit-identical to one run at a time; whether it is "
                          "faster depends on the machine: benchmarks/lockstep_training.py)")
     cv.add_argument("--time-limit", type=float, default=None, metavar="MIN",
-                    help="begin no training segment that would not reach its next checkpoint within MIN "
-                         "minutes of now (a stopped run keeps its state and continues on the next call)")
+                    help="begin no training segment that would not end within MIN minutes of now: a run "
+                         "stops at the last checkpoint, or training state saved between checkpoints after its "
+                         "first, that the time allows, and continues from it on the next call")
     cv.add_argument("--hyperparameters", default=None,
                     help='JSON merged over each baseline\'s hyperparameters, e.g. '
                          '\'{"sac": {"critic_layer_norm": true}}\' or \'{"encoder": {"rg2d": "band"}}\'')

@@ -174,6 +174,86 @@ def test_curve_runs_continue_from_their_state_when_interrupted_or_extended(tmp_p
         curves.run_curves([fresh], out, deadline="18:30")
 
 
+def test_a_run_paused_for_states_between_checkpoints_trains_as_one_never_paused():
+    """Pauses (``pauses``: a state saved, no evaluation) change nothing in training, and a
+    run resumed from a pause's state goes on as the unbroken run. (Training pauses at the
+    first episode boundary at or after each; the tiny run's hopper episodes are up to
+    1000 steps long.)"""
+    (spec,) = curves.curve_specs(["hopper"], ["raw"], [0], [600])
+    long = _tiny(spec, 2500)
+    full, info_full, _ = core.train_residual(long, checkpoints=[600], on_checkpoint=lambda *a: None)
+    states = []
+    paused, info_p, _ = core.train_residual(long, checkpoints=[600], on_checkpoint=lambda *a: None,
+                                            on_state=lambda st: states.append(pickle.dumps(st)),
+                                            pauses=[1500])
+    got = [pickle.loads(b) for b in states]
+    assert [s["checkpoints_done"] for s in got] == [[600], [600]]     # after 600, then after 1500
+    assert 600 <= got[0]["steps"] < 1500 <= got[1]["steps"] < 2500
+    assert _policy(paused) == _policy(full) and info_p["train_steps"] == info_full["train_steps"]
+    resumed, info_r, _ = core.train_residual(long, checkpoints=[600], on_checkpoint=lambda *a: None,
+                                             resume=got[1], on_state=lambda st: None, pauses=[1500])
+    assert _policy(resumed) == _policy(full) and info_r["train_episodes"] == info_full["train_episodes"]
+    with pytest.raises(ValueError, match=r"pauses \[600\] are also checkpoints"):
+        core.train_residual(long, checkpoints=[600], on_checkpoint=lambda *a: None, on_state=lambda st: None,
+                            pauses=[600, 900])
+    with pytest.raises(ValueError, match="pauses given without an on_state callable"):
+        core.train_residual(long, pauses=[900])
+    with pytest.raises(ValueError, match=r"pauses \[900, 3000\] must be increasing positive ints"):
+        core.train_residual(long, on_state=lambda st: None, pauses=[900, 3000])
+
+
+def test_state_pauses_and_the_stop_reason_at_a_deadline(monkeypatch):
+    assert curves.STATE_EVERY == 5000
+    assert curves.state_pauses([25000, 50000, 100000]) == [30000, 35000, 40000, 45000] + \
+        list(range(55000, 100000, 5000))
+    assert curves.state_pauses([25000]) == [] and curves.state_pauses([3000, 12000]) == [5000, 10000]
+    monkeypatch.setattr(curves, "STATE_EVERY", 200)
+    assert curves.state_pauses([300, 1000]) == [400, 600, 800]
+    monkeypatch.setattr(curves, "STATE_EVERY", 5000)
+    # ant's BiLSTM at 0.2 s per step: with 30 min left the next state (~15 min) fits; with 10 it does not
+    pauses = curves.state_pauses([25000, 50000, 100000])
+    assert curves.stop_reason(50_412, 100_000, pauses, 0.2, 0.0, 1800.0) is None
+    why = curves.stop_reason(50_412, 100_000, pauses, 0.2, 0.0, 600.0)
+    assert why == "its next state (55000 steps, before checkpoint 100000) needs ~15 min at this run's pace, " \
+                  "10 min are left"
+    assert curves.stop_reason(96_000, 100_000, pauses, 0.2, 0.0, 600.0).startswith(
+        "the next checkpoint (100000) needs ~13 min")
+
+
+def test_a_run_stopped_by_a_deadline_between_checkpoints_continues_from_its_last_state(tmp_path, monkeypatch):
+    """After its first checkpoint a run also stops at a state saved between checkpoints,
+    the last the time allows; the next call continues from that state, and the run's
+    episodes are those of the run never stopped."""
+    import json
+    import re
+    import time
+
+    fresh = _tiny_curve([300, 2500])
+    curves.run_curves([fresh], str(tmp_path / "fresh"), log=lambda m: None)       # no pauses: 2500 < 5000
+    want = _episodes(tmp_path / "fresh", fresh["run_key"])
+    monkeypatch.setattr(curves, "STATE_EVERY", 700)        # pauses at 700, 1400 and 2100
+    real = curves.stop_reason
+    monkeypatch.setattr(curves, "stop_reason",             # as if time ran out once past 1400 steps
+                        lambda steps, cp, pauses, *a: real(steps, cp, pauses, 1.0, 0.0, 0.0) if steps >= 1400
+                        else None)
+    out, logs, key = str(tmp_path / "cut"), [], fresh["run_key"]
+    got = curves.run_curves([fresh], out, log=logs.append, deadline=time.time() + 3600)
+    assert got["out_of_time"] == 1
+    at = curves.state_steps(out, key)
+    assert 1400 <= at < 2500 and json.load(open(f"{out}/runs/{key}.json"))["checkpoints_done"] == [300]
+    nxt = min([p for p in (2100,) if p > at] + [2500])
+    what = "the next checkpoint (2500)" if nxt == 2500 else "its next state (2100 steps, before checkpoint 2500)"
+    assert any(re.search(f"stopped at {at} steps, its state saved; {re.escape(what)} needs", m) for m in logs)
+    monkeypatch.setattr(curves, "stop_reason", real)
+    logs = []
+    assert curves.run_curves([fresh], out, log=logs.append, deadline=time.time() + 1e-3)["out_of_time"] == 1
+    assert any("not started" in m and f"would reach {nxt} steps" in m for m in logs)
+    logs = []
+    assert curves.run_curves([fresh], out, log=logs.append)["done"] == 1
+    assert any(f"continues from its training state at {at} steps (checkpoints [300] kept)" in m for m in logs)
+    assert _episodes(out, key) == want
+
+
 def test_a_longer_run_keeps_the_later_evaluations_of_the_checkpoints_it_took_over(tmp_path, monkeypatch):
     """The ramp and switch episodes a shorter run's shipped policies were evaluated on
     afterwards move with its checkpoints to the run that extends it -- also where

@@ -329,11 +329,11 @@ def policy_bytes(agent):
     return flax.serialization.to_bytes(agent.learner.get_variables(["policy"])[0])
 
 
-def _checkpoint_steps(checkpoints, steps):
+def _checkpoint_steps(checkpoints, steps, what="checkpoints"):
     cps = [int(c) for c in checkpoints]
     bad = [c for c in checkpoints if isinstance(c, bool) or int(c) != c or c < 1 or c > steps]
     if bad or cps != sorted(set(cps)):
-        raise ValueError(f"checkpoints {list(checkpoints)} must be increasing positive ints "
+        raise ValueError(f"{what} {list(checkpoints)} must be increasing positive ints "
                          f"no larger than the run's {steps} training steps")
     return cps
 
@@ -377,7 +377,7 @@ def training_setup(spec, factory=None):
 
 
 def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=None, on_state=None,
-                   resume=None):
+                   resume=None, pauses=()):
     """Train the residual of a representation run spec.
 
     ``checkpoints`` (increasing step counts up to the run's training steps) and
@@ -390,7 +390,10 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
     is called after each checkpoint's ``on_checkpoint`` with a picklable dict:
     ``steps``, ``episodes``, the agent's state (``SACAgent.save_state``), the
     env's generators, the checkpoints evaluated so far and the run's
-    :func:`training_lineage`. ``resume=state`` continues from it bit for bit --
+    :func:`training_lineage`; also at each of ``pauses`` (step counts, none of
+    them a checkpoint), where training pauses the same way without an evaluation
+    -- a state there lets a stopped run lose fewer steps. ``resume=state``
+    continues from it bit for bit --
     an interrupted run, or one extended to more steps or checkpoints:
     ``state["lineage"]`` must be this spec's and the checkpoints must begin with
     the state's ``checkpoints_done`` (those get no ``on_checkpoint`` again; a new
@@ -405,6 +408,12 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
     budget = get_budget(spec["budget"], spec["benchmark_version"])
     steps = int(spec.get("train_steps") or budget.train_steps)
     cps = _checkpoint_steps(checkpoints, steps)
+    stops = _checkpoint_steps(pauses, steps, "pauses")
+    if set(stops) & set(cps):
+        raise ValueError(f"pauses {sorted(set(stops) & set(cps))} are also checkpoints; a pause is a step "
+                         f"count between checkpoints")
+    if stops and not callable(on_state):
+        raise ValueError("pauses given without an on_state callable (a pause only saves a training state)")
     if cps and not callable(on_checkpoint):
         raise ValueError("checkpoints given without an on_checkpoint callable")
     if on_state is not None and not callable(on_state):
@@ -430,15 +439,16 @@ def train_residual(spec, log=None, factory=None, checkpoints=(), on_checkpoint=N
         loop.resume_at(resume["steps"], resume["episodes"])
         results, wall0 = list(resume["results"]), float(resume["train_wall_s"])
         train_env.carry_privileged_used(resume.get("privileged_used", False))
-    for target in sorted(set(cps) | {steps}):
-        if target in done:
-            continue                        # evaluated before the state was taken
+    for target in sorted(set(cps) | set(stops) | {steps}):
+        if target in done or (target in stops and target <= loop.steps):
+            continue                        # evaluated, or passed, before the state was taken
         if target > loop.steps:             # run(num_steps) stops at the first episode boundary >= target
             results += loop.run(num_steps=target - loop.steps)
         if target in cps:                   # (a target already passed pauses here, as it would have)
             with lockstep.away():           # no updates here: seeds in lockstep do not wait for this one
                 on_checkpoint(agent, loop.steps, train_env)
             done.append(target)
+        if target in cps or target in stops:
             if on_state is not None:
                 with lockstep.away():
                     on_state({"format": TRAINING_STATE_FORMAT, "lineage": lineage, "steps": loop.steps,

@@ -16,7 +16,10 @@ checkpoints are part of its key. Files, under ``out`` (default
   paired episodes so far (both rewritten atomically after each checkpoint);
 * ``policies/<key>/<steps>.msgpack`` (+ sha256) -- the residual policy at each
   checkpoint;
-* ``states/<key>.pkl`` -- the training state after the last checkpoint
+* ``states/<key>.pkl`` -- the training state after the last checkpoint, or
+  after the last :data:`STATE_EVERY` steps since (training pauses there at an
+  episode boundary, as at a checkpoint, which changes nothing in it; from the
+  first checkpoint on, so a run's files still begin with its first checkpoint)
   (``core.train_residual`` ``on_state``; a local file, never committed: a few
   hundred MB). An interrupted run continues from it; so does a longer run of
   the same lineage (``core.training_lineage``) whose checkpoints begin with a
@@ -66,7 +69,7 @@ __all__ = ["EPISODE_COLUMNS", "SUMMARY_COLUMNS", "curve_specs", "run_curve", "ru
            "write_json", "write_csv", "cached_expert_returns", "check_suites", "env_tasks",
            "largest_shared_checkpoint", "adopt_left_extras", "builtin_baselines", "own_seeds", "merge_hyperparameters",
            "lockstep_groups", "pace", "run_paces", "has_state", "held_by_other", "live_claims",
-           "live_statuses"]
+           "live_statuses", "STATE_EVERY", "state_pauses", "state_steps", "stop_reason"]
 
 EPISODE_COLUMNS = ["benchmark_version", "env", "mixture", "representation", "seed", "checkpoint", "steps",
                    "task", "eval_seed", "return_residual", "return_expert", "diff", "run_key"]
@@ -402,6 +405,45 @@ def has_state(out, key):
     return has_local_state(out, key) or os.path.exists(_portable_path(out, key))
 
 
+#: steps between the training states a run saves between two checkpoints (after its
+#: first): a run stopped by a deadline or killed loses at most these many steps, not
+#: the whole way to its next checkpoint (ant's BiLSTM: ~90 min per 25k steps). A state
+#: costs seconds to save (a few hundred MB pickled, a few MB portable).
+STATE_EVERY = 5_000
+
+
+def state_pauses(checkpoints):
+    """The step counts at which a run of ``checkpoints`` pauses to save its training
+    state besides its checkpoints: every :data:`STATE_EVERY` steps strictly between
+    its first and its last checkpoint, none on a checkpoint."""
+    cps = sorted(int(c) for c in checkpoints)
+    if len(cps) < 2:
+        return []
+    first = (cps[0] // STATE_EVERY + 1) * STATE_EVERY
+    return [s for s in range(first, cps[-1], STATE_EVERY) if s not in cps]
+
+
+def state_steps(out, key, status=None):
+    """The training steps run ``key`` continues from: those of its saved state under
+    ``out`` (the portable one's record, else the local one's) -- where neither can be
+    read, its ``status``'s last checkpoint's (the state saved there) -- or None
+    without a state."""
+    if os.path.exists(_portable_path(out, key)):
+        try:
+            return int(portable.load(_portable_path(out, key))[0]["steps"])
+        except portable.PortableStateError:
+            pass
+    if has_local_state(out, key):
+        try:
+            with open(_state_path(out, key), "rb") as f:
+                return int(pickle.load(f)["state"]["steps"])
+        except (OSError, EOFError, pickle.UnpicklingError, KeyError, TypeError, ValueError):
+            pass
+    if not has_state(out, key):
+        return None
+    return int(max((status or {}).get("steps", {}).values(), default=0))
+
+
 def _save_state(out, key, state, train_wall_s):
     checkpoint.atomic_pickle(_state_path(out, key), {"train_wall_s": float(train_wall_s), "state": state})
     if portable.save(_portable_path(out, key), state, train_wall_s) is None and \
@@ -647,6 +689,21 @@ def pace(out, spec):
     return float(min(env)) if env else None
 
 
+def stop_reason(steps, checkpoint, pauses, pace, now, deadline):
+    """Why a run at ``steps`` (state just saved), its next checkpoint ``checkpoint``,
+    pausing for states at ``pauses``, training at ``pace`` wall s per step, stops at
+    time ``now`` before ``deadline``: the next place it would stop (that checkpoint
+    or an earlier pause) is not reached in time; None when it is."""
+    nxt = min([checkpoint] + [p for p in pauses if steps < p < checkpoint])
+    need = pace * (nxt - steps)
+    if now + need <= deadline:
+        return None
+    what = f"the next checkpoint ({checkpoint})" if nxt == checkpoint else \
+        f"its next state ({nxt} steps, before checkpoint {checkpoint})"
+    return (f"{what} needs ~{need / 60:.0f} min at this run's pace, "
+            f"{max(0.0, deadline - now) / 60:.0f} min are left")
+
+
 def _check_deadline(deadline):
     if deadline is not None and (isinstance(deadline, bool) or not isinstance(deadline, (int, float))
                                  or not np.isfinite(deadline)):
@@ -729,21 +786,27 @@ def run_curve(spec, out, log=print, deadline=None):
         log(f"[curves] {label} @ {cp} ({steps} steps): diff {d.mean():+.1f} ± {sd:.1f} "
             f"(n={d.size}) train {status['train_wall_s'][str(cp)]:.0f}s eval {time.time() - te:.0f}s")
 
+    pauses = state_pauses(spec["checkpoints"])
+    last = [resume["steps"] if resume else 0, time.time()]   # the previous state: steps, time
+
     def on_state(state):
         _save_state(out, key, state, time.time() - t0 - eval_time[0])
         n_done = len(status["checkpoints_done"])
+        steps, (steps0, time0) = state["steps"], last
+        last[:] = [steps, time.time()]
         if deadline is None or n_done >= len(spec["checkpoints"]):
             return
-        steps = state["steps"]
-        pace = (time.time() - t0) / max(1, steps)        # wall s per step so far, evaluations included
-        need = pace * (spec["checkpoints"][n_done] - steps)
-        if time.time() + need > deadline:
-            raise OutOfTime(f"{label}: stopped at {steps} steps, its state saved; the next checkpoint "
-                            f"({spec['checkpoints'][n_done]}) needs ~{need / 60:.0f} min at this run's pace, "
-                            f"{max(0.0, deadline - time.time()) / 60:.0f} min are left")
+        # wall s per step, evaluations included: of the run so far or of its last stretch, the slower
+        # (the first stretch's warm-up steps train nothing; a stretch with an evaluation costs more)
+        now = time.time()
+        pace = max((now - t0) / max(1, steps), (now - time0) / (steps - steps0) if steps > steps0 else 0.0)
+        why = stop_reason(steps, spec["checkpoints"][n_done], pauses, pace, now, deadline)
+        if why:
+            raise OutOfTime(f"{label}: stopped at {steps} steps, its state saved; {why}")
 
     _, info, train_env = core.train_residual(spec, factory=factory, checkpoints=spec["checkpoints"],
-                                             on_checkpoint=on_checkpoint, on_state=on_state, resume=resume)
+                                             on_checkpoint=on_checkpoint, on_state=on_state, resume=resume,
+                                             pauses=pauses)
     status["privileged_used"] = status["privileged_used"] or bool(train_env.privileged_used)
     status["complete"] = status["checkpoints_done"] == spec["checkpoints"]
     status["train_episodes"] = info["train_episodes"]
@@ -804,8 +867,10 @@ def _run_claimed(spec, out, log=print, deadline=None):
     if deadline is not None:
         pace_s = pace(out, spec)
         key = spec["run_key"]
-        have = int(max(st.get("steps", {}).values(), default=0)) if st and has_state(out, key) else 0
+        have = (state_steps(out, key, st) or 0) if st else 0
         nxt = [c for c in spec["checkpoints"] if c > have]
+        if st and st.get("checkpoints_done"):        # past its first checkpoint it also stops at states
+            nxt = sorted(nxt + [p for p in state_pauses(spec["checkpoints"]) if p > have])
         need = pace_s * (nxt[0] - have + rebuild_steps(out, key, have)) if pace_s is not None and nxt else None
         if need is not None and time.time() + need > deadline:
             log(f"[curves] not started: {spec['env']}/{spec['representation']}/seed{spec['seed']} would reach "

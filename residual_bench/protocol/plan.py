@@ -224,7 +224,7 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
                         [int(c) for c in spec["checkpoints"]][-1] > checkpoint:
                     continue              # a run that never stops at this checkpoint
                 elif curves.has_state(out, key):
-                    steps = max((int(v) for v in st.get("steps", {}).values()), default=0)
+                    steps = curves.state_steps(out, key, st)
                     if steps >= item["continue"].get(seed, 0):
                         item["continue"][seed] = steps
                         rebuild[seed] = curves.rebuild_steps(out, key, steps)
