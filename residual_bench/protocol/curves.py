@@ -407,8 +407,9 @@ def has_state(out, key):
 
 #: steps between the training states a run saves between two checkpoints (after its
 #: first): a run stopped by a deadline or killed loses at most these many steps, not
-#: the whole way to its next checkpoint (ant's BiLSTM: ~90 min per 25k steps). A state
-#: costs seconds to save (a few hundred MB pickled, a few MB portable).
+#: the whole way to its next checkpoint (ant's BiLSTM: ~100 min per 25k steps on the
+#: Zen-3 EPYC beside another run). A state is a pickle of up to a few hundred MB and a
+#: portable form of a few MB.
 STATE_EVERY = 5_000
 
 
@@ -689,12 +690,18 @@ def pace(out, spec):
     return float(min(env)) if env else None
 
 
+def _next_stop(steps, checkpoint, pauses):
+    """Where a run at ``steps`` pauses next: its next checkpoint ``checkpoint``, or
+    the first of ``pauses`` (:func:`state_pauses`) before it."""
+    return min([checkpoint] + [p for p in pauses if steps < p < checkpoint])
+
+
 def stop_reason(steps, checkpoint, pauses, pace, now, deadline):
     """Why a run at ``steps`` (state just saved), its next checkpoint ``checkpoint``,
     pausing for states at ``pauses``, training at ``pace`` wall s per step, stops at
     time ``now`` before ``deadline``: the next place it would stop (that checkpoint
     or an earlier pause) is not reached in time; None when it is."""
-    nxt = min([checkpoint] + [p for p in pauses if steps < p < checkpoint])
+    nxt = _next_stop(steps, checkpoint, pauses)
     need = pace * (nxt - steps)
     if now + need <= deadline:
         return None
@@ -859,8 +866,8 @@ def rebuild_steps(out, key, steps):
 def _run_claimed(spec, out, log=print, deadline=None):
     """Run ``spec`` unless it is complete by now ("complete") or another live
     process holds its claim ("claimed"); "done" once run here; "out of time"
-    when ``deadline`` stopped it (or left no time to reach its next checkpoint
-    at the pace :func:`pace` measures under ``out``)."""
+    when ``deadline`` stopped it (or left no time to reach its next checkpoint,
+    or state between checkpoints, at the pace :func:`pace` measures under ``out``)."""
     st = _status(out, spec["run_key"])    # another process may have finished it meanwhile
     if st is not None and st.get("complete"):
         return "complete"
@@ -868,13 +875,12 @@ def _run_claimed(spec, out, log=print, deadline=None):
         pace_s = pace(out, spec)
         key = spec["run_key"]
         have = (state_steps(out, key, st) or 0) if st else 0
-        nxt = [c for c in spec["checkpoints"] if c > have]
-        if st and st.get("checkpoints_done"):        # past its first checkpoint it also stops at states
-            nxt = sorted(nxt + [p for p in state_pauses(spec["checkpoints"]) if p > have])
-        need = pace_s * (nxt[0] - have + rebuild_steps(out, key, have)) if pace_s is not None and nxt else None
+        cp = next((c for c in spec["checkpoints"] if c > have), None)
+        nxt = None if cp is None else _next_stop(have, cp, state_pauses(spec["checkpoints"]))
+        need = pace_s * (nxt - have + rebuild_steps(out, key, have)) if pace_s is not None and nxt else None
         if need is not None and time.time() + need > deadline:
             log(f"[curves] not started: {spec['env']}/{spec['representation']}/seed{spec['seed']} would reach "
-                f"{nxt[0]} steps in ~{need / 60:.0f} min, "
+                f"{nxt} steps in ~{need / 60:.0f} min, "
                 f"{max(0.0, deadline - time.time()) / 60:.0f} min are left")
             return "out of time"
     lock = _claim(out, spec["run_key"], spec)
