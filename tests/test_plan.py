@@ -70,6 +70,19 @@ def folder(tmp_path):
     return out, every, fixed
 
 
+def test_plan_continues_a_run_stopped_before_its_first_checkpoint_from_its_state(tmp_path):
+    """A new seed stopped by a deadline before its first checkpoint has a record with no
+    checkpoint done and a saved state: plan continues it from the state's steps."""
+    import pickle
+
+    out = str(tmp_path)
+    _run(out, "ant1", "ant", "action_rg2d_seq", 1, done=[], wall=0.0, state=True)
+    with open(os.path.join(out, "states", "ant1.pkl"), "wb") as f:
+        pickle.dump({"train_wall_s": 1.0, "state": {"steps": 15_012}}, f)
+    (item,) = [it for it in plan.board_plan(out, envs=["ant"]) if it["baseline"] == "action_rg2d_seq"]
+    assert item["continue"] == {1: 15_012} and item["new"] == [0, 2] and item["train_steps"] == 3 * CP - 15_012
+
+
 def test_plan_says_per_row_which_seeds_are_missing_and_what_they_cost(folder):
     out, every, fixed = folder
     items = {it["baseline"]: it for it in plan.board_plan(out, envs=["hopper"])}

@@ -204,11 +204,12 @@ def test_a_run_paused_for_states_between_checkpoints_trains_as_one_never_paused(
 
 def test_state_pauses_and_the_stop_reason_at_a_deadline(monkeypatch):
     assert curves.STATE_EVERY == 5000
-    assert curves.state_pauses([25000, 50000, 100000]) == [30000, 35000, 40000, 45000] + \
-        list(range(55000, 100000, 5000))
-    assert curves.state_pauses([25000]) == [] and curves.state_pauses([3000, 12000]) == [5000, 10000]
+    assert curves.state_pauses([25000, 50000, 100000]) == [5000, 10000, 15000, 20000] + \
+        [30000, 35000, 40000, 45000] + list(range(55000, 100000, 5000))
+    assert curves.state_pauses([25000]) == [5000, 10000, 15000, 20000]
+    assert curves.state_pauses([3000, 12000]) == [5000, 10000] and curves.state_pauses([]) == []
     monkeypatch.setattr(curves, "STATE_EVERY", 200)
-    assert curves.state_pauses([300, 1000]) == [400, 600, 800]
+    assert curves.state_pauses([300, 1000]) == [200, 400, 600, 800]
     monkeypatch.setattr(curves, "STATE_EVERY", 5000)
     # ant's BiLSTM at 0.2 s per step: with 30 min left the next state (~15 min) fits; with 10 it does not
     pauses = curves.state_pauses([25000, 50000, 100000])
@@ -252,6 +253,40 @@ def test_a_run_stopped_by_a_deadline_between_checkpoints_continues_from_its_last
     assert curves.run_curves([fresh], out, log=logs.append)["done"] == 1
     assert any(f"continues from its training state at {at} steps (checkpoints [300] kept)" in m for m in logs)
     assert _episodes(out, key) == want
+
+
+def test_a_run_stopped_before_its_first_checkpoint_continues_from_its_last_state(tmp_path, monkeypatch):
+    """A new run stopped by a deadline before its first checkpoint (a new ant BiLSTM seed
+    needs ~100 min to reach 25k steps) keeps its last state and a record with no
+    checkpoint done (``plan`` counts its steps: test_plan), collect and verify read it, and the next call
+    continues from it to the episodes of the run never stopped."""
+    import json
+    import re
+    import time
+
+    fresh = _tiny_curve([2500])
+    curves.run_curves([fresh], str(tmp_path / "fresh"), log=lambda m: None)       # no pauses: 2500 < 5000
+    want = _episodes(tmp_path / "fresh", fresh["run_key"])
+    monkeypatch.setattr(curves, "STATE_EVERY", 700)        # pauses at 700, 1400 and 2100
+    real = curves.stop_reason
+    monkeypatch.setattr(curves, "stop_reason",             # as if time ran out at the first state
+                        lambda steps, cp, pauses, *a: real(steps, cp, pauses, 1.0, 0.0, 0.0))
+    out, logs, key = str(tmp_path / "cut"), [], fresh["run_key"]
+    got = curves.run_curves([fresh], out, log=logs.append, deadline=time.time() + 3600)
+    assert got["out_of_time"] == 1
+    at = curves.state_steps(out, key)
+    record = json.load(open(f"{out}/runs/{key}.json"))
+    assert 700 <= at < 1400 and record["checkpoints_done"] == [] and not record["complete"]
+    assert any(re.search(f"stopped at {at} steps, its state saved; its next state \\(1400 steps, before "
+                         f"checkpoint 2500\\) needs", m) for m in logs)
+    assert curves.collect(out) == [] and curves.verify_curves(out, sample=1, log=lambda m: None)["episodes"] == 0
+    monkeypatch.setattr(curves, "stop_reason", real)
+    logs = []
+    assert curves.run_curves([fresh], out, log=logs.append)["done"] == 1
+    assert any(f"continues from its training state at {at} steps (checkpoints [] kept)" in m for m in logs)
+    assert _episodes(out, key) == want
+    done = json.load(open(f"{out}/runs/{key}.json"))
+    assert done["complete"] and [r["steps"] for r in done["resumed"]] == [at]
 
 
 def test_a_longer_run_keeps_the_later_evaluations_of_the_checkpoints_it_took_over(tmp_path, monkeypatch):

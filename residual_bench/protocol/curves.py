@@ -18,8 +18,10 @@ checkpoints are part of its key. Files, under ``out`` (default
   checkpoint;
 * ``states/<key>.pkl`` -- the training state after the last checkpoint, or
   after the last :data:`STATE_EVERY` steps since (training pauses there at an
-  episode boundary, as at a checkpoint, which changes nothing in it; from the
-  first checkpoint on, so a run's files still begin with its first checkpoint)
+  episode boundary, as at a checkpoint, which changes nothing in it; also before
+  the first checkpoint, where ``runs/<key>.json`` and ``.csv`` are written with
+  the first state, no checkpoint done and no episode, so the run is found and
+  continued)
   (``core.train_residual`` ``on_state``; a local file, never committed: a few
   hundred MB). An interrupted run continues from it; so does a longer run of
   the same lineage (``core.training_lineage``) whose checkpoints begin with a
@@ -405,23 +407,23 @@ def has_state(out, key):
     return has_local_state(out, key) or os.path.exists(_portable_path(out, key))
 
 
-#: steps between the training states a run saves between two checkpoints (after its
-#: first): a run stopped by a deadline or killed loses at most these many steps, not
-#: the whole way to its next checkpoint (ant's BiLSTM: ~100 min per 25k steps on the
-#: Zen-3 EPYC beside another run). A state is a pickle of up to a few hundred MB and a
-#: portable form of a few MB.
+#: steps between the training states a run saves besides its checkpoints (before its
+#: first one too): a run stopped by a deadline or killed loses at most these many
+#: steps, not the whole way to its next checkpoint (ant's BiLSTM: ~100 min per 25k
+#: steps on the Zen-3 EPYC beside another run -- without states before the first
+#: checkpoint a new ant seed could not start with less than that left in a session).
+#: A state is a pickle of up to a few hundred MB and a portable form of a few MB.
 STATE_EVERY = 5_000
 
 
 def state_pauses(checkpoints):
     """The step counts at which a run of ``checkpoints`` pauses to save its training
-    state besides its checkpoints: every :data:`STATE_EVERY` steps strictly between
-    its first and its last checkpoint, none on a checkpoint."""
+    state besides its checkpoints: every :data:`STATE_EVERY` steps before its last
+    checkpoint, none on a checkpoint."""
     cps = sorted(int(c) for c in checkpoints)
-    if len(cps) < 2:
+    if not cps:
         return []
-    first = (cps[0] // STATE_EVERY + 1) * STATE_EVERY
-    return [s for s in range(first, cps[-1], STATE_EVERY) if s not in cps]
+    return [s for s in range(STATE_EVERY, cps[-1], STATE_EVERY) if s not in cps]
 
 
 def state_steps(out, key, status=None):
@@ -521,7 +523,7 @@ def held_by_other(out, key):
 
 
 #: the spec fields a claim names, so that a run is known to be running before its
-#: first checkpoint writes its status (``plan`` counts it instead of planning it again)
+#: first state writes its status (``plan`` counts it instead of planning it again)
 CLAIM_FIELDS = ("env", "entry", "mixture", "representation", "seed", "benchmark_version", "hyperparameters")
 
 
@@ -720,10 +722,10 @@ def _check_deadline(deadline):
 def run_curve(spec, out, log=print, deadline=None):
     """Train one curve run, evaluating at each checkpoint; returns its status dict.
     Continues from a saved training state where there is one (see the module
-    docstring). ``deadline`` (a ``time.time()`` value): after a checkpoint whose
-    state is saved, when the next checkpoint would not be reached by then at the
-    pace this run has kept so far, stop there (raises :class:`OutOfTime`; the
-    files are those of a run interrupted after that checkpoint)."""
+    docstring). ``deadline`` (a ``time.time()`` value): after a checkpoint or a
+    state between them (:func:`state_pauses`), saved, when the next one would not
+    be reached by then at the pace this run has kept so far, stop there (raises
+    :class:`OutOfTime`; the files are those of a run interrupted right there)."""
     _check_deadline(deadline)
     os.makedirs(os.path.join(out, "runs"), exist_ok=True)
     key = spec["run_key"]
@@ -799,6 +801,9 @@ def run_curve(spec, out, log=print, deadline=None):
     def on_state(state):
         _save_state(out, key, state, time.time() - t0 - eval_time[0])
         n_done = len(status["checkpoints_done"])
+        if not n_done:      # a state before the first checkpoint: the run's record (no episodes yet)
+            write_csv(os.path.join(out, "runs", f"{key}.csv"), EPISODE_COLUMNS, rows)
+            write_json(os.path.join(out, "runs", f"{key}.json"), status)
         steps, (steps0, time0) = state["steps"], last
         last[:] = [steps, time.time()]
         if deadline is None or n_done >= len(spec["checkpoints"]):

@@ -11,7 +11,8 @@ the missing ones need:
 * ``evaluate``: seeds at the checkpoint with some task short of episodes
   (``residual-bench curves-eval`` adds them from the shipped policy, no training);
 * ``running``: seeds a live process is training now (counted, not planned), also
-  before their first checkpoint, from the claim naming the run (``curves.live_claims``);
+  before their first state writes their status, from the claim naming the run
+  (``curves.live_claims``);
 * ``continue``: ``{seed: steps}`` of runs short of the checkpoint with a saved
   training state (``curves`` continues them), the furthest first; a state that is
   only portable (``portable/<key>.msgpack``, none in ``states/``) is rebuilt first,
@@ -188,7 +189,7 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
     live = curves.live_runs(out)                 # every status and its episodes, read once
     statuses = {st["spec"]["run_key"]: st for st, _ in live}
     rows_of = {st["spec"]["run_key"]: rows for st, rows in live}
-    # runs a live process claimed that have no status yet (before their first checkpoint)
+    # runs a live process claimed that have no status yet (before their first state)
     claims = {k: c for k, c in curves.live_claims(out).items() if k not in statuses}
     paces = curves.run_paces(out, statuses)
     eval_paces = _eval_paces(out)
