@@ -232,6 +232,40 @@ def test_the_default_board_adds_a_longer_budget_where_an_env_ranks_two_entries_o
             in (board / "at50k" / "README.md").read_text())
 
 
+def test_a_row_not_evaluated_on_every_task_of_its_table_is_listed_not_ranked(tmp_path, write_curve_run):
+    """Ranks compare headlines over the same cells: three seeds trained to the checkpoint
+    but evaluated on the fixed suite only (no ``curves-eval`` yet) are listed apart,
+    with what they lack and the command that evaluates them, beside rows that have
+    the ramp task too."""
+    out = tmp_path / "leaderboard" / "curves" / "v2"
+    runs = out / "runs"
+    runs.mkdir(parents=True)
+    every = TASKS + ("hopper/ramp-delay-v2",)
+    for seed in range(3):
+        write_curve_run(runs, f"raw{seed}", "raw", seed, {100000: [10.0]}, tasks=every)
+        write_curve_run(runs, f"arg{seed}", "action_rg", seed, {100000: [900.0]}, tasks=TASKS)
+        write_curve_run(runs, f"mom{seed}", "moments", seed, {100000: [5.0]}, tasks=every)
+    (g,) = curve_groups(out, version="v2")
+    assert [r["name"] for r in g.sections["ranked"]] == ["raw", "moments"]
+    assert [r["name"] for r in g.sections["few_tasks"]] == ["action_rg"]
+    assert g.entries["action_rg"]["tasks_missing"] == ["hopper/ramp-delay-v2"]
+    assert g.entries["raw"]["tasks_missing"] == [] and g.sections["ranked"][0]["gap"] is not None
+    board = out.parent.parent
+    render_board(board / "entries", board, curves_dir=out)
+    md = (board / "README.md").read_text()
+    assert "### Not ranked: not evaluated on every task of the table" in md
+    assert "action_rg (1 task: ramp)." in md
+    assert ("`residual-bench curves-eval --episodes 10 --suites eval-fixed,eval-ramp,eval-switch --envs hopper "
+            "--representations action_rg --checkpoints 100000`") in md
+    assert [(r["section"], r["name"]) for r in parse_board(md)] == [
+        ("ranked", "raw"), ("ranked", "moments"), ("few_tasks", "action_rg")]
+    # evaluated there at last, it ranks (first)
+    for seed in range(3):
+        write_curve_run(runs, f"arg{seed}", "action_rg", seed, {100000: [900.0]}, tasks=every)
+    (g,) = curve_groups(out, version="v2")
+    assert [r["name"] for r in g.sections["ranked"]] == ["action_rg", "raw", "moments"] and not g.sections["few_tasks"]
+
+
 def _standard_entry(name, per_env, seeds=(0, 1, 2), budget="standard"):
     """A board entry written the way ``submit`` writes one: runs recorded in a results
     store, then ``build_entry``; ``per_env`` = {env: (tasks, diff per seed)}."""

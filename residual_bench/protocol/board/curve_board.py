@@ -25,6 +25,11 @@ a training run of ``C`` steps (it stops at the first episode boundary at or afte
   privileged runs -- measured, the run file's ``privileged_used`` -- shown apart);
 * **missing**: the built-in baselines with no run at ``C`` on the env, named under
   the group, so the board says what is still to train.
+* **tasks missing**: the env's table at ``C`` is the tasks of the standard budget's
+  suites that some entry's headline has there; an entry whose headline lacks some of
+  them (its runs not yet evaluated on the ramp and switch suites, ``curves-eval``)
+  carries them as ``tasks_missing`` and is listed, not ranked
+  (``ranking``'s ``few_tasks``): ranks compare headlines over the same cells.
 * **submitted entries**: board entries whose budget trains ``C`` steps (``standard``
   at 100k) join the groups at ``C``, one row per env (:func:`submitted_entries`).
 * **checkpoints**: by default the standard budget's (100k on v2), then every larger
@@ -215,11 +220,12 @@ def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None, entri
     (:func:`submitted_entries`), ranked beside the built-in baselines by the same
     rules; one named like a curve entry of its env gets `` (entry)`` appended."""
     version = benchmark.normalize_version(version)
-    from ..curves import builtin_baselines, has_runs
+    from ..curves import builtin_baselines, env_tasks, has_runs
 
     if not has_runs(curves_dir):
         return []
     standard = default_checkpoints(version)
+    suites = benchmark.protocol(version).budget("standard").suites
     baselines = builtin_baselines()
     live, declared = _live_runs(curves_dir), {}
 
@@ -234,6 +240,9 @@ def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None, entri
         out = []
         for env in sorted({e["env"] for e in found}, key=env_sort_key):
             mine = [e for e in found if e["env"] == env]
+            table = frozenset((env, t) for t in env_tasks(version, env, suites)) \
+                & frozenset().union(*(headline_cells(e) for e in mine))
+            mine = [dict(e, tasks_missing=sorted(t for _, t in table - headline_cells(e))) for e in mine]
             (g,) = board_groups(mine, default_version=version)
             trained = {e["baseline"] for e in mine if e["baseline"] is not None}
             g.scope = env

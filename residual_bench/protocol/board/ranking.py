@@ -13,9 +13,13 @@ a group every entry falls in exactly one section, tested in this order:
    listed, never ranked.  The seeds counted are those evaluated on every one
    of the entry's (task, representation, mixture) cells (the headline's
    ``n_runs``), capped by the manifest's ``train_seeds``;
-3. ``unmeasured`` -- a schema-1 entry, written before privilege was measured:
+3. ``few_tasks`` -- its headline lacks cells of its group's table (the entry's
+   ``tasks_missing``, which the learning-curve board sets: a curve run not yet
+   evaluated on the ramp and switch suites at that checkpoint): listed, never
+   ranked, since ranks compare headlines over the same cells;
+4. ``unmeasured`` -- a schema-1 entry, written before privilege was measured:
    listed, never ranked (rebuild it with ``write_entry``);
-4. ``ranked`` -- ranked by headline IQM, highest first (an entry without a
+5. ``ranked`` -- ranked by headline IQM, highest first (an entry without a
    headline last; ties by name), ranks 1, 2, ... within the group.
 
 Each ranked row but the last carries ``gap``: its headline IQM minus the next
@@ -80,10 +84,11 @@ PIPELINE_CHECK_LABEL = "pipeline check, not a result"
 BUDGET_ORDER = tuple(reversed(BUDGETS))
 
 #: Sections of a group, in display order.
-SECTIONS = ("ranked", "few_seeds", "unmeasured", "privileged")
+SECTIONS = ("ranked", "few_seeds", "few_tasks", "unmeasured", "privileged")
 SECTION_TITLES = {
     "ranked": "Ranked entries",
     "few_seeds": f"Not ranked: fewer than {MIN_RANKED_SEEDS} training seeds",
+    "few_tasks": "Not ranked: not evaluated on every task of the table",
     "unmeasured": "Not ranked: privilege not measured (entry schema 1)",
     "privileged": "Privileged references (not ranked)",
 }
@@ -115,6 +120,8 @@ def section_of(data: dict) -> str:
         return "privileged"
     if counted_seeds(data) < MIN_RANKED_SEEDS:
         return "few_seeds"
+    if data.get("tasks_missing"):
+        return "few_tasks"
     if not privilege_measured(data):
         return "unmeasured"
     return "ranked"

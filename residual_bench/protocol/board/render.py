@@ -41,7 +41,7 @@ from pathlib import Path
 
 from residual_bench import benchmark
 
-from ..aggregate import REGIMES
+from ..aggregate import REGIMES, regime_of
 from . import plots
 from .curve_board import (
     CURVE_BUDGET_PREFIX,
@@ -186,6 +186,29 @@ def _curve_note(g: BoardGroup) -> list:
     return blocks
 
 
+def _few_tasks_note(g: BoardGroup, rows) -> list:
+    """Under a learning-curve group's ``few_tasks`` rows: what each lacks, and the
+    command that evaluates a built-in baseline's shipped policies on it."""
+    parts, baselines = [], []
+    for r in rows:
+        e = g.entries[r["name"]]
+        miss = e.get("tasks_missing") or []
+        regimes = [reg for reg in REGIMES if any(regime_of(t) == reg for t in miss)]
+        parts.append(f"{r['name']} ({len(miss)} task{'' if len(miss) == 1 else 's'}: {', '.join(regimes)})")
+        if e.get("baseline"):
+            baselines.append(e["baseline"])
+    text = ["Their headlines lack tasks other rows here have, so they are not compared with them: "
+            + "; ".join(parts) + "."]
+    if baselines and g.budget.startswith(CURVE_BUDGET_PREFIX):
+        std = benchmark.protocol(g.benchmark_version).budget("standard")
+        text += [" ", ("code", f"residual-bench curves-eval --episodes {std.eval_episodes} "
+                               f"--suites {','.join(std.suites)} --envs {g.scope} --representations "
+                               f"{','.join(sorted(set(baselines)))} "
+                               f"--checkpoints {g.budget[len(CURVE_BUDGET_PREFIX):]}"),
+                 " evaluates their shipped policies there."]
+    return [("p", text, None)]
+
+
 _SIDE = {1: "above 0", -1: "below 0", 0: "holds 0"}
 
 
@@ -272,6 +295,8 @@ def layout(groups: list[BoardGroup], entries_link: str, plot_names: list[str]) -
                                None))
             if rows:
                 blocks.append(_table(rows, envs, s == "ranked", entries_link, g.reference))
+            if rows and s == "few_tasks":
+                blocks += _few_tasks_note(g, rows)
             else:
                 blocks.append(("p", ["None yet: every entry of this version and budget is "
                                      "listed below, not ranked."], None))
