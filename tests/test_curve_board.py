@@ -254,7 +254,7 @@ def test_a_row_not_evaluated_on_every_task_of_its_table_is_listed_not_ranked(tmp
     render_board(board / "entries", board, curves_dir=out)
     md = (board / "README.md").read_text()
     assert "### Not ranked: not evaluated on every task of the table" in md
-    assert "action_rg (1 task: ramp)." in md
+    assert "action_rg (1 task: ramp)." in md and "None yet" not in md      # (a ranked section has rows)
     assert ("`residual-bench curves-eval --episodes 10 --suites eval-fixed,eval-ramp,eval-switch --envs hopper "
             "--representations action_rg --checkpoints 100000`") in md
     assert [(r["section"], r["name"]) for r in parse_board(md)] == [

@@ -295,8 +295,8 @@ def layout(groups: list[BoardGroup], entries_link: str, plot_names: list[str]) -
                                None))
             if rows:
                 blocks.append(_table(rows, envs, s == "ranked", entries_link, g.reference))
-            if rows and s == "few_tasks":
-                blocks += _few_tasks_note(g, rows)
+                if s == "few_tasks":
+                    blocks += _few_tasks_note(g, rows)
             else:
                 blocks.append(("p", ["None yet: every entry of this version and budget is "
                                      "listed below, not ranked."], None))
