@@ -32,7 +32,20 @@ import time
 import residual_bench.benchmark as benchmark
 from residual_bench.protocol import core, curves, platform
 
-__all__ = ["evaluate_more"]
+__all__ = ["evaluate_more", "command"]
+
+
+def command(env, representations, checkpoint, *, version=None, out=None):
+    """The ``residual-bench curves-eval`` command line that evaluates the runs of
+    ``representations`` (built-in baseline names) on ``env`` at ``checkpoint`` on
+    every task of the standard budget's suites, at its paired episodes per task
+    (``--out`` / ``--version`` only where not the defaults)."""
+    version = benchmark.normalize_version(version)
+    std = benchmark.protocol(version).budget("standard")
+    return (f"residual-bench curves-eval --episodes {std.eval_episodes} --suites {','.join(std.suites)} "
+            f"--envs {env} --representations {','.join(representations)} --checkpoints {checkpoint}"
+            + (f" --out {out}" if out else "")
+            + (f" --version {version}" if version != benchmark.default_version() else ""))
 
 
 def _missing_by_seeds(tasks, seeds, seen, cp):

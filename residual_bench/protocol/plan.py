@@ -47,7 +47,7 @@ import os
 import numpy as np
 
 import residual_bench.benchmark as benchmark
-from residual_bench.protocol import curves
+from residual_bench.protocol import curve_evals, curves
 
 __all__ = ["board_plan", "plan_commands", "format_plan", "DEFAULT_CHECKPOINTS"]
 
@@ -262,7 +262,7 @@ def board_plan(out, *, envs=None, checkpoint=None, seeds=3, version=None) -> lis
     return out_rows
 
 
-def _item_commands(it, std, tail) -> list[str]:
+def _item_commands(it, tail, version, out) -> list[str]:
     """One row's commands: ``curves`` for its seeds to continue, restart or start,
     then ``curves-eval`` when any seed of it is short of episodes."""
     cmds = []
@@ -272,9 +272,7 @@ def _item_commands(it, std, tail) -> list[str]:
                     f"--seeds {','.join(map(str, train))} "
                     f"--checkpoints {','.join(map(str, _checkpoints_to(it['checkpoint'])))}" + tail)
     if train or it["evaluate"] or it["running"]:
-        cmds.append(f"residual-bench curves-eval --episodes {std.eval_episodes} "
-                    f"--suites {','.join(std.suites)} --envs {it['env']} "
-                    f"--representations {it['baseline']} --checkpoints {it['checkpoint']}" + tail)
+        cmds.append(curve_evals.command(it["env"], [it["baseline"]], it["checkpoint"], version=version, out=out))
     return cmds
 
 
@@ -289,10 +287,9 @@ def plan_commands(items, *, out=None, version=None, cores=None):
     fewest estimated minutes so far (a row of unknown cost counts as the longest
     known one), then each queue ordered cheapest row first."""
     version = benchmark.normalize_version(version)
-    std = benchmark.protocol(version).budget("standard")
     tail = (f" --out {out}" if out else "") + (f" --version {version}" if version != benchmark.default_version()
                                                else "")
-    rows = [(it, _item_commands(it, std, tail)) for it in items]
+    rows = [(it, _item_commands(it, tail, version, out)) for it in items]
     rows = [(it, c) for it, c in rows if c]
     if cores is None:
         return [c for _, cs in rows for c in cs]

@@ -240,9 +240,9 @@ def curve_groups(curves_dir, checkpoints=None, *, version=None, link=None, entri
         out = []
         for env in sorted({e["env"] for e in found}, key=env_sort_key):
             mine = [e for e in found if e["env"] == env]
-            table = frozenset((env, t) for t in env_tasks(version, env, suites)) \
-                & frozenset().union(*(headline_cells(e) for e in mine))
-            mine = [dict(e, tasks_missing=sorted(t for _, t in table - headline_cells(e))) for e in mine]
+            cells = [headline_cells(e) for e in mine]
+            table = frozenset((env, t) for t in env_tasks(version, env, suites)) & frozenset().union(*cells)
+            mine = [dict(e, tasks_missing=sorted(t for _, t in table - c)) for e, c in zip(mine, cells)]
             (g,) = board_groups(mine, default_version=version)
             trained = {e["baseline"] for e in mine if e["baseline"] is not None}
             g.scope = env

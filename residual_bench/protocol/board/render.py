@@ -199,12 +199,11 @@ def _few_tasks_note(g: BoardGroup, rows) -> list:
             baselines.append(e["baseline"])
     text = ["Their headlines lack tasks other rows here have, so they are not compared with them: "
             + "; ".join(parts) + "."]
-    if baselines and g.budget.startswith(CURVE_BUDGET_PREFIX):
-        std = benchmark.protocol(g.benchmark_version).budget("standard")
-        text += [" ", ("code", f"residual-bench curves-eval --episodes {std.eval_episodes} "
-                               f"--suites {','.join(std.suites)} --envs {g.scope} --representations "
-                               f"{','.join(sorted(set(baselines)))} "
-                               f"--checkpoints {g.budget[len(CURVE_BUDGET_PREFIX):]}"),
+    if baselines:     # (only curve_groups sets tasks_missing: g.budget is curve-<steps>)
+        from ..curve_evals import command
+
+        text += [" ", ("code", command(g.scope, sorted(set(baselines)), g.budget[len(CURVE_BUDGET_PREFIX):],
+                                       version=g.benchmark_version)),
                  " evaluates their shipped policies there."]
     return [("p", text, None)]
 
