@@ -28,6 +28,14 @@ protocol.toml``): every non-clean fixed mode costs the expert at least
 ``min_drop`` (and at most ``max_drop``, when set) of its clean mean return;
 where an oracle exists it recovers at least ``min_recovery`` of that loss; and
 every ramp and switch task costs at least ``min_transition_drop`` (when set).
+
+**Candidates.** ``calibrate(overrides=...)`` (``residual-bench calibrate --set
+ENV/TASK.KEY=VALUE``) measures the version's tables with some parameters
+changed, e.g. to try a fix for a missed bound before it becomes a new version:
+TASK is a mode (the value applies to its fixed, ramp and switch tasks) or one
+``ramp-<mode>`` / ``switch-<mode>`` task; ``tasks=`` measures only some tasks
+(clean always). A candidate's report goes to ``out``, never to the version's
+own ``CALIBRATION.md``, and names every override.
 """
 
 from __future__ import annotations
@@ -105,21 +113,78 @@ def version_bounds(version=None):
     return cal
 
 
-def measure(env, seeds=range(10), log=print, names=None, version=None):
+def parse_overrides(items, version=None):
+    """``["ant/nonlinear.dead_zone=0.05", ...]`` -> ``{env: {task: {key: value}}}``, the
+    candidate parameters :func:`calibrate` takes. TASK is a mode (the value applies to
+    its fixed, ramp and switch tasks) or one ``ramp-``/``switch-`` task (that task
+    only, over the mode's value); VALUE is a TOML scalar. Every item is checked against
+    the version's tables: a bad env, task or key is an error naming what is allowed."""
+    import re
+    import tomllib
+
+    from residual_bench.registry import protocol, resolve
+
+    version = _version(version)
+    envs = protocol(version).envs
+    out = {}
+    for item in items:
+        m = re.fullmatch(r"([a-z0-9_]+)/([a-z-]+)\.([a-z_]+)=(.+)", str(item))
+        if not m:
+            raise ValueError(f"override {item!r} is malformed: expected ENV/TASK.KEY=VALUE, "
+                             "e.g. 'ant/nonlinear.dead_zone=0.05'")
+        env, task, key, raw = m.groups()
+        if env not in envs:
+            raise ValueError(f"override {item!r}: unknown env {env!r}; allowed: {list(envs)}")
+        if task not in PERTURBED + tuple(TRANSITION_NAMES):
+            raise ValueError(f"override {item!r}: unknown task {task!r}; allowed: a mode {list(PERTURBED)} "
+                             f"(its fixed, ramp and switch tasks) or one of {TRANSITION_NAMES}")
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            raise ValueError(f"override {item!r}: value {raw!r} is not a number or boolean") from None
+        out.setdefault(env, {}).setdefault(task, {})[key] = value
+    for env, by_task in out.items():  # validate every task the overrides reach, with the version's checks
+        for name in ALL_NAMES[1:]:
+            over = task_overrides(by_task, name)
+            if over:
+                resolve(f"{env}/{name}-{version}", **over)
+    return out
+
+
+def _override_items(overrides):
+    """``{env: {task: {key: value}}}`` back to sorted ``"ENV/TASK.KEY=VALUE"`` items."""
+    return [f"{env}/{task}.{k}={str(v).lower() if isinstance(v, bool) else v}"
+            for env, by_task in sorted((overrides or {}).items())
+            for task, kv in sorted(by_task.items()) for k, v in sorted(kv.items())]
+
+
+def task_overrides(by_task, name):
+    """The overrides of task ``name`` (e.g. ``"ramp-delay"``) from one env's ``{task: {key: value}}``:
+    its mode's, then its own."""
+    mode = name.split("-")[-1]
+    return {**by_task.get(mode, {}), **(by_task.get(name, {}) if name != mode else {})}
+
+
+def measure(env, seeds=range(10), log=print, names=None, version=None, overrides=None):
     """Returns {task name: {"expert": [returns], "oracle": [returns] or None}}:
     the shipped expert alone, and the oracle where the mode is invertible, on
-    ``<env>/<name>-<version>`` for each seed."""
+    ``<env>/<name>-<version>`` for each seed, with ``overrides`` (this env's
+    ``{task: {key: value}}``, :func:`parse_overrides`) applied."""
+    from residual_bench.registry import resolve
+
     version = _version(version)
     names = ALL_NAMES if names is None else names
     out = {}
     for name in names:
         mode = name.split("-")[-1]
+        over = task_overrides(overrides or {}, name)
+        task = resolve(f"{env}/{name}-{version}", **over) if over else f"{env}/{name}-{version}"
         exp, orc = [], []
         for s in seeds:
-            e = residual_env(f"{env}/{name}-{version}", int(s))
+            e = residual_env(task, int(s))
             exp.append(run_episode(e, ZeroResidual(e.m)))
             if mode in INVERTIBLE:
-                e = residual_env(f"{env}/{name}-{version}", int(s))
+                e = residual_env(task, int(s))
                 orc.append(run_episode(e, OracleResidual(e)))
         out[name] = {"expert": exp, "oracle": orc or None}
         log(f"[{env} {version}] {name}: expert {np.mean(exp):.1f}" + (f", oracle {np.mean(orc):.1f}" if orc else ""))
@@ -210,15 +275,24 @@ def _platform_line():
 
 
 def render(all_results, seeds, params_by_env, experts_info, holdout=None, holdout_seeds=(), version=None,
-           bounds=None):
-    """The CALIBRATION.md text. ``bounds`` defaults to the version's (:func:`version_bounds`)."""
+           bounds=None, overrides=None, command=None):
+    """The CALIBRATION.md text. ``bounds`` defaults to the version's (:func:`version_bounds`);
+    ``overrides`` (:func:`parse_overrides`) makes it a candidate's report, which names them;
+    ``command`` is the command line that made it (default: ``calibrate --version V`` and the overrides)."""
     from residual_bench.registry import protocol
 
     version = _version(version)
     if bounds is None:
         bounds = version_bounds(version)
-    lines = [f"# {version} calibration against the shipped experts", "",
-             f"Generated by `residual-bench calibrate --version {version}` on "
+    sets = _override_items(overrides)
+    title = (f"# candidate: {version}'s tables with {len(sets)} parameter(s) changed, against the shipped experts"
+             if sets else f"# {version} calibration against the shipped experts")
+    lines = [title, ""]
+    if sets:
+        lines += ["Not a published table: a candidate for a later version. Changed: "
+                  + ", ".join(f"`{x}`" for x in sets) + ".", ""]
+    command = command or f"residual-bench calibrate --version {version}" + "".join(f" --set {x}" for x in sets)
+    lines += [f"Generated by `{command}` on "
              f"{datetime.date.today().isoformat()}; deterministic expert, undiscounted return (mean ± SD). "
              f"Tuning seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} episodes per task)"
              + (f"; held-out seeds {holdout_seeds[0]}..{holdout_seeds[-1]} ({len(holdout_seeds)} episodes "
@@ -245,13 +319,13 @@ def render(all_results, seeds, params_by_env, experts_info, holdout=None, holdou
     return "\n".join(lines) + "\n"
 
 
-def _measure_env(env, seeds, held, version, log=print):
-    main = measure(env, seeds, log, version=version)
-    return main, (measure(env, held, log, version=version) if held else None)
+def _measure_env(env, seeds, held, version, log=print, names=None, overrides=None):
+    main = measure(env, seeds, log, names=names, version=version, overrides=overrides)
+    return main, (measure(env, held, log, names=names, version=version, overrides=overrides) if held else None)
 
 
 def calibrate(envs=None, episodes=10, out=None, log=print, holdout=10, workers=1, version=None,
-              holdout_start=None):
+              holdout_start=None, overrides=None, tasks=None):
     """Measure every env of ``version`` (default: the default version) and write
     ``tasks/<version>/CALIBRATION.md`` (or ``out``).
 
@@ -261,8 +335,11 @@ def calibrate(envs=None, episodes=10, out=None, log=print, holdout=10, workers=1
     both; ``holdout_start`` (>= ``episodes``, default ``episodes``) moves the
     held-out seeds to ``holdout_start..holdout_start+holdout-1``, past seeds
     the tables were tuned on beyond the tuning seeds measured here. ``workers`` > 1 measures the envs in that many processes (results
-    are identical: every episode is seeded). Returns (tuning results, path
-    written).
+    are identical: every episode is seeded). ``overrides`` (``{env: {task: {key:
+    value}}}`` or a list of ``"ENV/TASK.KEY=VALUE"``, :func:`parse_overrides`) and
+    ``tasks`` (task names; clean is always measured) make a candidate's report,
+    written to ``out`` (required: the version's own file describes its tables,
+    all of them). Returns (tuning results, path written).
     """
     from residual_bench import experts
     from residual_bench._resources import data_dir
@@ -281,6 +358,22 @@ def calibrate(envs=None, episodes=10, out=None, log=print, holdout=10, workers=1
     bad = [e for e in envs if e not in known]
     if bad or not envs:
         raise ValueError(f"envs = {list(envs)!r} is invalid: must be a non-empty subset of {list(known)}")
+    if overrides is not None and not isinstance(overrides, dict):
+        overrides = parse_overrides(overrides, version)
+    overrides = overrides or {}
+    bad = sorted(set(overrides) - set(envs))
+    if bad:
+        raise ValueError(f"overrides for env(s) {bad} that are not calibrated here (envs = {list(envs)})")
+    names = None
+    if tasks is not None:
+        tasks = list(tasks)
+        unknown = [t for t in tasks if t not in ALL_NAMES]
+        if unknown or not tasks:
+            raise ValueError(f"tasks = {tasks!r} is invalid: must be a non-empty subset of {ALL_NAMES}")
+        names = ["clean"] + [t for t in ALL_NAMES[1:] if t in tasks]
+    if (overrides or names) and out is None:
+        raise ValueError(f"a candidate (overrides) or a partial calibration (tasks) is not tasks/{version}/"
+                         "CALIBRATION.md, which describes the version's tables, all of them: give out=PATH")
     cal_bounds = version_bounds(version)
     seeds = list(range(episodes))
     start = episodes if holdout_start is None else holdout_start
@@ -293,25 +386,34 @@ def calibrate(envs=None, episodes=10, out=None, log=print, holdout=10, workers=1
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(min(workers, len(envs)), mp_context=multiprocessing.get_context("spawn")) as ex:
-            futs = {env: ex.submit(_measure_env, env, seeds, held, version) for env in envs}
+            futs = {env: ex.submit(_measure_env, env, seeds, held, version, print, names, overrides.get(env))
+                    for env in envs}
             measured = {env: f.result() for env, f in futs.items()}
     else:
-        measured = {env: _measure_env(env, seeds, held, version, log) for env in envs}
+        measured = {env: _measure_env(env, seeds, held, version, log, names, overrides.get(env)) for env in envs}
     all_results, params, infos, held_results = {}, {}, {}, {}
     for env in [e for e in known if e in envs]:  # the report in the protocol's env order
         # (the envs are measured in the order given: put the slowest first when workers < envs)
         all_results[env], h = measured[env]
         if h is not None:
             held_results[env] = h
-        params[env] = {m: resolve(f"{env}/{m}-{version}").components[0].params for m in PERTURBED}
+        over = overrides.get(env, {})
+        params[env] = {m: resolve(f"{env}/{m}-{version}", **task_overrides(over, m)).components[0].params
+                       for m in PERTURBED}
         for sched in ("ramp", "switch"):  # per-schedule mode parameters ([schedules.<s>.<mode>]), if any
             for m in PERTURBED:
-                p = resolve(f"{env}/{sched}-{m}-{version}").components[0].params
+                p = resolve(f"{env}/{sched}-{m}-{version}",
+                            **task_overrides(over, f"{sched}-{m}")).components[0].params
                 diff = {k: v for k, v in p.items() if k in params[env][m] and v != params[env][m][k]}
                 if diff:
                     params[env][f"{sched}-{m}"] = diff
         infos[env] = experts.load(env).manifest
-    text = render(all_results, seeds, params, infos, held_results, held, version=version, bounds=cal_bounds)
+    command = (f"residual-bench calibrate --version {version} --envs {','.join(envs)} --episodes {episodes} "
+               f"--holdout {holdout}" + (f" --holdout-start {start}" if holdout and start != episodes else "")
+               + (f" --tasks {','.join(names[1:])}" if names else "")
+               + "".join(f" --set {x}" for x in _override_items(overrides)))
+    text = render(all_results, seeds, params, infos, held_results, held, version=version, bounds=cal_bounds,
+                  overrides=overrides, command=command)
     out = out or os.path.join(data_dir("tasks"), version, "CALIBRATION.md")
     atomic_write(out, text.encode())
     return all_results, out

@@ -145,7 +145,8 @@ def _cmd_calibrate(args):
 
     _, out = calibration.calibrate(envs=args.envs.split(","), episodes=args.episodes, out=args.out,
                                    holdout=args.holdout, workers=args.workers, version=args.version,
-                                   holdout_start=args.holdout_start)
+                                   holdout_start=args.holdout_start, overrides=args.set or None,
+                                   tasks=args.tasks.split(",") if args.tasks else None)
     print(f"wrote {out}")
     return 0
 
@@ -396,6 +397,12 @@ def build_parser():
                      help="first held-out seed (default: --episodes; >= --episodes), e.g. 20 to skip "
                           "seeds the tables were tuned on beyond the tuning seeds measured")
     cal.add_argument("--workers", type=int, default=1, help="measure the envs in this many processes")
+    cal.add_argument("--set", action="append", metavar="ENV/TASK.KEY=VALUE",
+                     help="measure a candidate: the version's tables with this parameter changed (TASK: a mode, "
+                          "for its fixed, ramp and switch tasks, or one ramp-/switch- task); repeatable; needs --out")
+    cal.add_argument("--tasks", default=None,
+                     help="comma-separated task names to measure (clean always), e.g. nonlinear,ramp-nonlinear; "
+                          "needs --out")
     cal.set_defaults(func=_cmd_calibrate)
     ce = sub.add_parser("curves-eval", help="evaluate finished curve runs' shipped checkpoint policies on more "
                         "suites (e.g. eval-ramp,eval-switch), without training again")

@@ -146,7 +146,7 @@ def test_calibrate_writes_the_versions_file_and_checks_held_out_seeds(version, t
     shutil.copytree(registry.data_dir("tasks"), root)
     calls = []
 
-    def fake_measure(env, seeds=range(10), log=print, names=None, version=None):
+    def fake_measure(env, seeds=range(10), log=print, names=None, version=None, overrides=None):
         calls.append((env, list(seeds), version))
         held = min(seeds) >= 2
         out = {"clean": {"expert": [1000.0, 1000.0], "oracle": None}}
@@ -206,7 +206,7 @@ def test_calibrate_holdout_start_and_report_order(tmp_path, monkeypatch):
     whatever order the envs are measured in; per-schedule mode parameters are reported."""
     calls = []
 
-    def fake_measure(env, seeds=range(10), log=print, names=None, version=None):
+    def fake_measure(env, seeds=range(10), log=print, names=None, version=None, overrides=None):
         calls.append((env, list(seeds)))
         return {name: {"expert": [1000.0 if name == "clean" else 600.0] * 2, "oracle": None}
                 for name in calibration.ALL_NAMES}
@@ -224,3 +224,76 @@ def test_calibrate_holdout_start_and_report_order(tmp_path, monkeypatch):
         d = registry.resolve(f"{env}/switch-delay-v2").components[0].params["fractional_delay"]
         if d != registry.resolve(f"{env}/delay-v2").components[0].params["fractional_delay"]:
             assert f"switch-delay: fractional_delay={d:g}" in text.split(f"## {env}")[1]
+
+
+def test_a_candidates_overrides_reach_every_task_of_their_mode():
+    """An override of a mode's parameters changes its fixed, ramp and switch tasks: the nonlinear map
+    with no dead zone, power 1 and scale 1 is the identity, so the expert then earns its clean return
+    exactly (fixed) or to rounding (ramp, blending u with h(u) = u); the version's own tables cost it."""
+    ident = {"nonlinear": {"dead_zone": 0.0, "power": 1.0, "scale": 1.0}}
+    names = ["clean", "nonlinear", "ramp-nonlinear"]
+    cand = calibration.measure("hopper", [0], log=lambda s: None, names=names, version="v2", overrides=ident)
+    clean = cand["clean"]["expert"][0]
+    assert cand["nonlinear"]["expert"] == [clean] and cand["nonlinear"]["oracle"] == [clean]
+    assert abs(cand["ramp-nonlinear"]["expert"][0] - clean) < 1.0
+    table = calibration.measure("hopper", [0], log=lambda s: None, names=names[1:], version="v2")
+    assert table["nonlinear"]["expert"][0] < 0.8 * clean and table["ramp-nonlinear"]["expert"][0] < 0.9 * clean
+    # a task's own override goes over its mode's, for that task only
+    over = calibration.parse_overrides(["hopper/nonlinear.power=1", "hopper/switch-nonlinear.power=3"], "v2")
+    assert calibration.task_overrides(over["hopper"], "switch-nonlinear") == {"power": 3}
+    assert calibration.task_overrides(over["hopper"], "ramp-nonlinear") == {"power": 1}
+    assert calibration.task_overrides(over["hopper"], "mismatch") == {}
+
+
+@pytest.mark.parametrize("item,match", [
+    ("hopper/nonlinear.power", r"malformed: expected ENV/TASK\.KEY=VALUE"),
+    ("cheetah/nonlinear.power=1", r"unknown env 'cheetah'; allowed: \['hopper'"),
+    ("hopper/nonlin.power=1", r"unknown task 'nonlin'; allowed: a mode \['delay'"),
+    ("hopper/nonlinear.dead=0.1", r"unknown override\(s\) \['dead'\] for task 'hopper/nonlinear-v2'; allowed: \['dead_zone'"),
+    ("hopper/nonlinear.dead_zone=1.5", r"'dead_zone'.* = 1.5 is invalid"),
+    ("hopper/nonlinear.power=abc", r"value 'abc' is not a number or boolean"),
+])
+def test_bad_overrides_are_refused_naming_what_is_allowed(item, match):
+    with pytest.raises(ValueError, match=match):
+        calibration.parse_overrides([item], "v2")
+
+
+def test_a_candidate_is_reported_to_its_own_file_never_the_versions(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_measure(env, seeds=range(10), log=print, names=None, version=None, overrides=None):
+        calls.append((env, names, overrides))
+        return {name: {"expert": [1000.0 if name == "clean" else 500.0] * 2,
+                       "oracle": [900.0] * 2 if name.split("-")[-1] in calibration.INVERTIBLE else None}
+                for name in names}
+
+    from residual_bench import experts
+    monkeypatch.setattr(calibration, "measure", fake_measure)
+    monkeypatch.setattr(experts, "load", lambda env: types.SimpleNamespace(manifest={}))
+    published = (registry.data_dir("tasks") / "v2" / "CALIBRATION.md").read_bytes()
+    sets = ["ant/nonlinear.dead_zone=0.05", "ant/nonlinear.power=1.5"]
+    for kw in ({"overrides": sets}, {"tasks": ["nonlinear"]}):  # neither may replace the version's file
+        with pytest.raises(ValueError, match=r"is not tasks/v2/CALIBRATION.md.*give out=PATH"):
+            calibration.calibrate(envs=("ant",), episodes=2, holdout=0, version="v2", log=lambda s: None, **kw)
+    with pytest.raises(ValueError, match=r"overrides for env\(s\) \['ant'\] that are not calibrated here"):
+        calibration.calibrate(envs=("hopper",), episodes=2, holdout=0, version="v2", overrides=sets,
+                              out=str(tmp_path / "x.md"))
+    with pytest.raises(ValueError, match=r"tasks = \['nonlinar'\] is invalid: must be a non-empty subset of"):
+        calibration.calibrate(envs=("ant",), episodes=2, holdout=0, version="v2", tasks=["nonlinar"],
+                              out=str(tmp_path / "x.md"))
+    assert calls == [] and not (tmp_path / "x.md").exists()
+    from residual_bench.cli import main
+
+    out = tmp_path / "cand.md"
+    assert main(["calibrate", "--version", "v2", "--envs", "ant", "--episodes", "2", "--holdout", "2",
+                 "--holdout-start", "30", "--tasks", "switch-nonlinear,nonlinear", "--out", str(out),
+                 "--set", sets[0], "--set", sets[1]]) == 0
+    want = {"nonlinear": {"dead_zone": 0.05, "power": 1.5}}
+    assert calls == [("ant", ["clean", "nonlinear", "switch-nonlinear"], want)] * 2
+    text = out.read_text()
+    assert text.startswith("# candidate: v2's tables with 2 parameter(s) changed")
+    assert ("`residual-bench calibrate --version v2 --envs ant --episodes 2 --holdout 2 --holdout-start 30 "
+            "--tasks nonlinear,switch-nonlinear --set ant/nonlinear.dead_zone=0.05 --set ant/nonlinear.power=1.5`") in text
+    assert "nonlinear: dead_zone=0.05, power=1.5, scale=0.7" in text  # the candidate's parameters, not v2's
+    assert "| oracle recovers >= 50% of the loss | nonlinear | 0.80 | yes |" in text and "| mismatch |" not in text
+    assert (registry.data_dir("tasks") / "v2" / "CALIBRATION.md").read_bytes() == published

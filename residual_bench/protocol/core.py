@@ -159,13 +159,14 @@ class ZeroResidual(PassiveActor):
 
 
 def residual_env(task, seed, expert=None, alpha=None):
-    """The residual env of a (canonical) task id, built from the defining
-    modules (registry, envs, residual)."""
+    """The residual env of a (canonical) task id or a resolved ``TaskSpec`` (e.g. one
+    with parameter overrides), built from the defining modules (registry, envs, residual)."""
     from residual_bench.envs import build_plant
-    from residual_bench.registry import resolve
+    from residual_bench.registry import TaskSpec, resolve
     from residual_bench.residual import ResidualEnv
 
-    return ResidualEnv(build_plant(resolve(task), int(seed)), expert=expert, alpha=alpha)
+    spec = task if isinstance(task, TaskSpec) else resolve(task)
+    return ResidualEnv(build_plant(spec, int(seed)), expert=expert, alpha=alpha)
 
 
 def expert_return(task, eval_seed, expert=None):
