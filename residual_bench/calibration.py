@@ -371,9 +371,11 @@ def calibrate(envs=None, episodes=10, out=None, log=print, holdout=10, workers=1
         if unknown or not tasks:
             raise ValueError(f"tasks = {tasks!r} is invalid: must be a non-empty subset of {ALL_NAMES}")
         names = ["clean"] + [t for t in ALL_NAMES[1:] if t in tasks]
-    if (overrides or names) and out is None:
+    own = os.path.join(data_dir("tasks"), version, "CALIBRATION.md")
+    if (overrides or names) and (out is None or os.path.realpath(out) == os.path.realpath(own)):
         raise ValueError(f"a candidate (overrides) or a partial calibration (tasks) is not tasks/{version}/"
-                         "CALIBRATION.md, which describes the version's tables, all of them: give out=PATH")
+                         "CALIBRATION.md, which describes the version's tables, all of them: give out=PATH "
+                         "(another file)")
     cal_bounds = version_bounds(version)
     seeds = list(range(episodes))
     start = episodes if holdout_start is None else holdout_start
@@ -414,6 +416,6 @@ def calibrate(envs=None, episodes=10, out=None, log=print, holdout=10, workers=1
                + "".join(f" --set {x}" for x in _override_items(overrides)))
     text = render(all_results, seeds, params, infos, held_results, held, version=version, bounds=cal_bounds,
                   overrides=overrides, command=command)
-    out = out or os.path.join(data_dir("tasks"), version, "CALIBRATION.md")
+    out = out or own
     atomic_write(out, text.encode())
     return all_results, out

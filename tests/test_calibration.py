@@ -272,8 +272,9 @@ def test_a_candidate_is_reported_to_its_own_file_never_the_versions(tmp_path, mo
     monkeypatch.setattr(experts, "load", lambda env: types.SimpleNamespace(manifest={}))
     published = (registry.data_dir("tasks") / "v2" / "CALIBRATION.md").read_bytes()
     sets = ["ant/nonlinear.dead_zone=0.05", "ant/nonlinear.power=1.5"]
-    for kw in ({"overrides": sets}, {"tasks": ["nonlinear"]}):  # neither may replace the version's file
-        with pytest.raises(ValueError, match=r"is not tasks/v2/CALIBRATION.md.*give out=PATH"):
+    own = str(registry.data_dir("tasks") / "v2" / "CALIBRATION.md")
+    for kw in ({"overrides": sets}, {"tasks": ["nonlinear"]}, {"overrides": sets, "out": own}):
+        with pytest.raises(ValueError, match=r"is not tasks/v2/CALIBRATION.md.*give out=PATH"):  # not the version's
             calibration.calibrate(envs=("ant",), episodes=2, holdout=0, version="v2", log=lambda s: None, **kw)
     with pytest.raises(ValueError, match=r"overrides for env\(s\) \['ant'\] that are not calibrated here"):
         calibration.calibrate(envs=("hopper",), episodes=2, holdout=0, version="v2", overrides=sets,
