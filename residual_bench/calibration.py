@@ -122,7 +122,7 @@ def parse_overrides(items, version=None):
     import re
     import tomllib
 
-    from residual_bench.registry import protocol, resolve
+    from residual_bench.registry import protocol
 
     version = _version(version)
     envs = protocol(version).envs
@@ -143,12 +143,21 @@ def parse_overrides(items, version=None):
         except tomllib.TOMLDecodeError:
             raise ValueError(f"override {item!r}: value {raw!r} is not a number or boolean") from None
         out.setdefault(env, {}).setdefault(task, {})[key] = value
-    for env, by_task in out.items():  # validate every task the overrides reach, with the version's checks
+    check_overrides(out, version)
+    return out
+
+
+def check_overrides(overrides, version=None):
+    """Resolve every task ``{env: {task: {key: value}}}`` reaches with the version's own checks
+    (``registry.resolve``): a bad key or value raises before anything is measured."""
+    from residual_bench.registry import resolve
+
+    version = _version(version)
+    for env, by_task in overrides.items():
         for name in ALL_NAMES[1:]:
             over = task_overrides(by_task, name)
             if over:
                 resolve(f"{env}/{name}-{version}", **over)
-    return out
 
 
 def _override_items(overrides):
@@ -364,6 +373,7 @@ def calibrate(envs=None, episodes=10, out=None, log=print, holdout=10, workers=1
     bad = sorted(set(overrides) - set(envs))
     if bad:
         raise ValueError(f"overrides for env(s) {bad} that are not calibrated here (envs = {list(envs)})")
+    check_overrides(overrides, version)  # a dict is checked like the parsed items, before any episode
     names = None
     if tasks is not None:
         tasks = list(tasks)

@@ -282,6 +282,9 @@ def test_a_candidate_is_reported_to_its_own_file_never_the_versions(tmp_path, mo
     with pytest.raises(ValueError, match=r"tasks = \['nonlinar'\] is invalid: must be a non-empty subset of"):
         calibration.calibrate(envs=("ant",), episodes=2, holdout=0, version="v2", tasks=["nonlinar"],
                               out=str(tmp_path / "x.md"))
+    with pytest.raises(ValueError, match=r"unknown override\(s\) \['dead'\] for task 'ant/nonlinear-v2'"):
+        calibration.calibrate(envs=("ant",), episodes=2, holdout=0, version="v2",  # a dict: refused before measuring
+                              overrides={"ant": {"nonlinear": {"dead": 0.1}}}, out=str(tmp_path / "x.md"))
     assert calls == [] and not (tmp_path / "x.md").exists()
     from residual_bench.cli import main
 
