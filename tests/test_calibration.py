@@ -301,3 +301,35 @@ def test_a_candidate_is_reported_to_its_own_file_never_the_versions(tmp_path, mo
     assert "nonlinear: dead_zone=0.05, power=1.5, scale=0.7" in text  # the candidate's parameters, not v2's
     assert "| oracle recovers >= 50% of the loss | nonlinear | 0.80 | yes |" in text and "| mismatch |" not in text
     assert (registry.data_dir("tasks") / "v2" / "CALIBRATION.md").read_bytes() == published
+
+
+def test_mismatch_draws_reports_each_draw_with_its_expert_return(capsys):
+    """tasks/candidates/mismatch_draws.py (the evidence behind hopper-mismatch-draws.md): one row per
+    seed whose bias and ranges are the drawn M, c and whose expert return is the protocol's."""
+    import importlib.util
+    from pathlib import Path
+
+    from residual_bench.protocol.core import expert_return, residual_env
+
+    path = Path(__file__).resolve().parents[1] / "tasks" / "candidates" / "mismatch_draws.py"
+    spec = importlib.util.spec_from_file_location("mismatch_draws", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.main(["hopper", "3", "1", "--sort", "2", "--set", "hopper/mismatch.bias=0.1"])
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 3 |")]
+    assert len(rows) == 1
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    task = registry.resolve("hopper/mismatch-v2", bias=0.1)
+    env = residual_env(task, 3)
+    env.reset()
+    p = env.privileged_info()["params"]
+    m, c = np.asarray(p["matrix"]), np.asarray(p["biases"])
+    assert np.max(np.abs(c)) <= 0.1  # the override reached the draw
+    k = np.abs(m).sum(1)
+    for j in range(3):
+        assert float(cells[1 + 3 * j]) == pytest.approx(c[j], abs=5e-4)
+        assert float(cells[2 + 3 * j]) == pytest.approx(k[j] - c[j], abs=5e-4)
+        assert float(cells[3 + 3 * j]) == pytest.approx(k[j] + c[j], abs=5e-4)
+    assert float(cells[-2]) == pytest.approx(expert_return(task, 3), abs=0.5)
+    with pytest.raises(SystemExit, match="foot_joint"):
+        mod.main(["hopper", "3", "1", "--sort", "5"])

@@ -1,0 +1,72 @@
+"""Per-episode mismatch draws: what decides whether a draw costs the expert, and whether the oracle wins it back.
+
+    python tasks/candidates/mismatch_draws.py ENV SEED0 N [--set ENV/mismatch.KEY=VALUE ...] > report.md
+
+For each seed: the drawn ``a = M u + c`` (from ``privileged_info()``), per actuator its bias c_j and
+the reach of its applied control at full command, ``lo_j = sum_i |M_ji| - c_j`` (how far negative
+``a_j`` can go) and ``hi_j = sum_i |M_ji| + c_j`` (how far positive; below 1 is authority no command
+restores), the expert's return and the oracle's (exact inverse through the residual env, alpha of the
+protocol), on the version's mismatch task with the same overrides ``residual-bench calibrate --set`` takes.
+Rows are sorted by the smallest reach over actuators. Scratch analysis behind ``tasks/candidates/``,
+not part of the package.
+"""
+import argparse
+import sys
+
+import numpy as np
+
+from residual_bench.calibration import OracleResidual, parse_overrides, task_overrides
+from residual_bench.protocol.core import ZeroResidual, residual_env, run_episode
+from residual_bench.registry import resolve
+
+
+def draws(env, seeds, over, version="v2"):
+    rows = []
+    for seed in seeds:
+        spec = resolve(f"{env}/mismatch-{version}", **over)
+        e = residual_env(spec, seed)
+        expert = run_episode(e, ZeroResidual(e.m))
+        params = e.privileged_info()["params"]
+        m, c = np.asarray(params["matrix"]), np.asarray(params["biases"])
+        e = residual_env(spec, seed)
+        oracle = run_episode(e, OracleResidual(e))
+        rows.append((seed, m, c, expert, oracle))
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("env")
+    ap.add_argument("seed0", type=int)
+    ap.add_argument("n", type=int)
+    ap.add_argument("--set", action="append", default=[], metavar="ENV/mismatch.KEY=VALUE")
+    ap.add_argument("--sort", type=int, default=None, metavar="J",
+                    help="sort by actuator J's lo (default: the smallest reach over actuators)")
+    args = ap.parse_args(argv)
+    over = task_overrides(parse_overrides(args.set).get(args.env, {}), "mismatch")
+    names = list(residual_env(resolve(f"{args.env}/mismatch-v2", **over), args.seed0).plant.layout.actuator_names)
+    if args.sort is not None and not 0 <= args.sort < len(names):
+        raise SystemExit(f"--sort {args.sort}: {args.env} has actuators 0..{len(names) - 1} ({', '.join(names)})")
+    rows = draws(args.env, range(args.seed0, args.seed0 + args.n), over)
+    clean = [run_episode(e, ZeroResidual(e.m)) for e in
+             (residual_env(f"{args.env}/clean-v2", s) for s in range(args.seed0, args.seed0 + args.n))]
+    m = rows[0][1].shape[0]
+    print(f"# {args.env} mismatch-v2 draws, seeds {args.seed0}..{args.seed0 + args.n - 1}, overrides {over or 'none'}\n")
+    print(f"`python tasks/candidates/mismatch_draws.py {' '.join(sys.argv[1:] if argv is None else argv)}`; "
+          f"clean return on these seeds {np.mean(clean):.0f} ± {np.std(clean):.0f}.\n")
+    head = " | ".join(f"c{j} | lo{j} | hi{j}" for j in range(m))
+    print("Actuators: " + ", ".join(f"{j} `{n}`" for j, n in enumerate(names)) + ".\n")
+    print(f"| seed | {head} | expert | oracle |")
+    print("| ---: " * (2 + 3 * m + 1) + "|")
+    if args.sort is None:
+        key = lambda r: (np.abs(r[1]).sum(1) - np.abs(r[2])).min()  # noqa: E731
+    else:
+        key = lambda r: np.abs(r[1][args.sort]).sum() - r[2][args.sort]  # noqa: E731
+    for seed, mat, c, x, o in sorted(rows, key=key):
+        k = np.abs(mat).sum(1)
+        cells = " | ".join(f"{c[j]:+.3f} | {k[j] - c[j]:.3f} | {k[j] + c[j]:.3f}" for j in range(m))
+        print(f"| {seed} | {cells} | {x:.0f} | {o:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
