@@ -6,7 +6,7 @@ For each seed: the drawn ``a = M u + c`` (from ``privileged_info()``), per actua
 the reach of its applied control at full command, ``lo_j = sum_i |M_ji| - c_j`` (how far negative
 ``a_j`` can go) and ``hi_j = sum_i |M_ji| + c_j`` (how far positive; below 1 is authority no command
 restores), the expert's return and the oracle's (exact inverse through the residual env, alpha of the
-protocol), on the version's mismatch task with the same overrides ``residual-bench calibrate --set`` takes.
+protocol), on the v2 mismatch task with the same overrides ``residual-bench calibrate --set`` takes.
 Rows are sorted by the smallest reach over actuators. Scratch analysis behind ``tasks/candidates/``,
 not part of the package.
 """
