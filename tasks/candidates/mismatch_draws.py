@@ -16,21 +16,24 @@ import sys
 import numpy as np
 
 from residual_bench.calibration import OracleResidual, parse_overrides, task_overrides
-from residual_bench.protocol.core import ZeroResidual, residual_env, run_episode
+from residual_bench.protocol.core import ZeroResidual, expert_return, residual_env, run_episode
 from residual_bench.registry import resolve
 
+VERSION = "v2"
 
-def draws(env, seeds, over, version="v2"):
+
+def draws(spec, seeds):
+    """``(seed, lo, hi, c, expert, oracle)`` per seed of the resolved mismatch task ``spec``."""
     rows = []
     for seed in seeds:
-        spec = resolve(f"{env}/mismatch-{version}", **over)
         e = residual_env(spec, seed)
         expert = run_episode(e, ZeroResidual(e.m))
         params = e.privileged_info()["params"]
         m, c = np.asarray(params["matrix"]), np.asarray(params["biases"])
+        k = np.abs(m).sum(1)
         e = residual_env(spec, seed)
         oracle = run_episode(e, OracleResidual(e))
-        rows.append((seed, m, c, expert, oracle))
+        rows.append((seed, k - c, k + c, c, expert, oracle))
     return rows
 
 
@@ -44,14 +47,15 @@ def main(argv=None):
                     help="sort by actuator J's lo (default: the smallest reach over actuators)")
     args = ap.parse_args(argv)
     over = task_overrides(parse_overrides(args.set).get(args.env, {}), "mismatch")
-    names = list(residual_env(resolve(f"{args.env}/mismatch-v2", **over), args.seed0).plant.layout.actuator_names)
+    spec = resolve(f"{args.env}/mismatch-{VERSION}", **over)
+    names = list(residual_env(spec, args.seed0).plant.layout.actuator_names)
     if args.sort is not None and not 0 <= args.sort < len(names):
         raise SystemExit(f"--sort {args.sort}: {args.env} has actuators 0..{len(names) - 1} ({', '.join(names)})")
-    rows = draws(args.env, range(args.seed0, args.seed0 + args.n), over)
-    clean = [run_episode(e, ZeroResidual(e.m)) for e in
-             (residual_env(f"{args.env}/clean-v2", s) for s in range(args.seed0, args.seed0 + args.n))]
-    m = rows[0][1].shape[0]
-    print(f"# {args.env} mismatch-v2 draws, seeds {args.seed0}..{args.seed0 + args.n - 1}, overrides {over or 'none'}\n")
+    seeds = range(args.seed0, args.seed0 + args.n)
+    rows = draws(spec, seeds)
+    clean = [expert_return(f"{args.env}/clean-{VERSION}", s) for s in seeds]
+    m = len(names)
+    print(f"# {args.env} mismatch-{VERSION} draws, seeds {seeds[0]}..{seeds[-1]}, overrides {over or 'none'}\n")
     print(f"`python tasks/candidates/mismatch_draws.py {' '.join(sys.argv[1:] if argv is None else argv)}`; "
           f"clean return on these seeds {np.mean(clean):.0f} ± {np.std(clean):.0f}.\n")
     head = " | ".join(f"c{j} | lo{j} | hi{j}" for j in range(m))
@@ -59,12 +63,11 @@ def main(argv=None):
     print(f"| seed | {head} | expert | oracle |")
     print("| ---: " * (2 + 3 * m + 1) + "|")
     if args.sort is None:
-        key = lambda r: (np.abs(r[1]).sum(1) - np.abs(r[2])).min()  # noqa: E731
+        key = lambda r: min(r[1].min(), r[2].min())  # noqa: E731
     else:
-        key = lambda r: np.abs(r[1][args.sort]).sum() - r[2][args.sort]  # noqa: E731
-    for seed, mat, c, x, o in sorted(rows, key=key):
-        k = np.abs(mat).sum(1)
-        cells = " | ".join(f"{c[j]:+.3f} | {k[j] - c[j]:.3f} | {k[j] + c[j]:.3f}" for j in range(m))
+        key = lambda r: r[1][args.sort]  # noqa: E731
+    for seed, lo, hi, c, x, o in sorted(rows, key=key):
+        cells = " | ".join(f"{c[j]:+.3f} | {lo[j]:.3f} | {hi[j]:.3f}" for j in range(m))
         print(f"| {seed} | {cells} | {x:.0f} | {o:.0f} |")
 
 
