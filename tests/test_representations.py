@@ -121,6 +121,43 @@ def test_rg2d_is_rg_tensor_of_the_actuated_window():
     np.testing.assert_allclose(ts.observation["rg2d"], np.asarray(rg_tensor(e.rep._win[:, idx])), atol=1e-4)
 
 
+def test_rg2d_seq_holds_every_stride_th_tensor_and_computes_only_those():
+    """``action_rg2d_seq`` holds the last S tensors taken one every ``seq_stride`` records,
+    bit for bit those ``action_rg2d_full`` shows at those steps, and computes a tensor only
+    on those steps (the others' tensor no observation holds)."""
+    actions = np.random.default_rng(3).uniform(-1, 1, (3 * 8 * 8 + 5, 3))
+    full = _run_features("hopper", "stress", "action_rg2d_full", actions, episode_length=len(actions) + 1)
+    res = rb.load_residual("hopper/stress", seed=5, expert=expert_for("hopper"), episode_length=len(actions) + 1)
+    e = RepresentationEnv(res, "action_rg2d_seq")
+    rep = e.rep
+    s, stride = rep.seq_len, rep.seq_stride
+    calls = []
+    real = rep._plan
+
+    class Spy:
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+        def fn(self, *a):
+            calls.append(rep._count)
+            return real.fn(*a)
+
+    rep._plan = Spy()
+    seq = [e.reset().observation["rg2d_seq"]]
+    for a in actions:
+        ts = e.step(a)
+        seq.append(ts.observation["rg2d_seq"])
+        if ts.last():
+            break
+    assert len(seq) == len(full) > 3 * s * stride
+    want = np.zeros((s,) + full[0]["rg2d"].shape, np.float32)
+    for t, (got, f) in enumerate(zip(seq, full)):
+        if t > 0 and (t - 1) % stride == 0:
+            want = np.concatenate([want[1:], f["rg2d"][None]])
+        assert got.tobytes() == want.tobytes(), t
+    assert calls == [t for t in range(1, len(seq)) if (t - 1) % stride == 0]
+    assert np.count_nonzero(seq[-1]) > 0
+
 class ConstantRep:
     privileged = False
 

@@ -76,6 +76,11 @@ class Representation:
         self._ctx = ctx
         self._plan = feature_plan(self._blocks, ctx)
         self.privileged = bool(self._plan.privileged_blocks)
+        # a plan whose every output is a sequence (``action_rg2d_seq``) is computed only on
+        # the steps its sequences take a new tensor (one in ``seq_stride``): the others
+        # would compute a tensor no observation holds
+        self._only_sequences = bool(self._plan.sequence_keys) and \
+            set(self._plan.shapes) <= set(self._plan.sequence_keys)
         out = collections.OrderedDict(observation=(info.obs_dim,), expert_action=(info.num_actuators,))
         for k, shape in self._plan.shapes.items():
             out[k] = (self.seq_len,) + shape if k in self._plan.sequence_keys else shape
@@ -125,10 +130,14 @@ class Representation:
         privileged = self._privileged if self.privileged else ()
         if privileged is None:
             raise ValueError(f"representation {self.name!r} is privileged: call it with privileged info")
-        out = self._plan.fn(self._win, fill, self._obs_hist, self._u_hist, privileged)
-        out = {k: np.asarray(v) for k, v in out.items()}
+        shift = self._count > 0 and (self._count - 1) % self.seq_stride == 0
+        if shift or not self._only_sequences:
+            out = self._plan.fn(self._win, fill, self._obs_hist, self._u_hist, privileged)
+            out = {k: np.asarray(v) for k, v in out.items()}
+        else:       # every output is a sequence that does not take a new tensor this step
+            out = {}
         for k, seq in self._seq.items():
-            if self._count > 0 and (self._count - 1) % self.seq_stride == 0:
+            if shift:
                 seq[:-1] = seq[1:]
                 seq[-1] = out[k]
             out[k] = seq.copy()
