@@ -116,6 +116,24 @@ def test_compact_batches_decode_to_the_same_batch():
         _assert_same(jax.tree_util.tree_map(np.asarray, decode(compact)), ref.sample(32))
 
 
+@pytest.mark.parametrize("layout", [{}, LAYOUT])
+def test_compact_batch_arrays_start_on_a_64_byte_boundary(layout):
+    """JAX on CPU takes a jitted argument in place only when its data are 64-byte aligned
+    (numpy's own allocations are 16-byte aligned, and copying ant's 67 MB sequence batch
+    cost more than the update itself); the episode ends' fix-up keeps the alignment."""
+    from residual_bench.agents.replay import ALIGN, aligned_empty
+
+    buf = ReplayBuffer(13, seed=2, **layout)
+    for tr in stream(3, 40, max_episode=5):
+        buf.add(*tr)
+    assert buf._term_owner                    # live episode ends: next observations patched in place
+    for _ in range(5):
+        for x in jax.tree_util.tree_leaves(buf.sample_compact(7)):
+            assert x.ctypes.data % ALIGN == 0 and x.flags.c_contiguous, (x.shape, x.ctypes.data % ALIGN)
+    a = aligned_empty((3, 5), np.float64)
+    assert a.shape == (3, 5) and a.dtype == np.float64 and a.ctypes.data % ALIGN == 0
+
+
 def test_plain_layout_and_float16():
     # no layout hints: obs once, next by index, everything else as before
     ref, buf = NaiveReplay(9, seed=1), ReplayBuffer(9, seed=1)

@@ -138,6 +138,29 @@ def _gb(n):
     return f"{n / 1e9:.2f} GB"
 
 
+#: batch arrays start on this boundary: JAX on CPU then reads an argument in place
+#: (zero copy) where it copies a less aligned one at every jitted call (numpy's own
+#: allocations are 16-byte aligned): ~35 ms per update for ant's 67 MB
+#: ``action_rg2d_seq`` batches (benchmarks/batch_ingest.py)
+ALIGN = 64
+
+
+def aligned_empty(shape, dtype):
+    """An uninitialised C-contiguous array whose data starts on an :data:`ALIGN`-byte boundary."""
+    dtype = np.dtype(dtype)
+    n = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    raw = np.empty(n + ALIGN, np.uint8)
+    off = (-raw.ctypes.data) % ALIGN
+    return raw[off:off + n].view(dtype).reshape(shape)
+
+
+def _take(a, idx, axis=0):
+    """``a.take(idx, axis)`` (same values, bit for bit) into an :func:`aligned_empty` array."""
+    idx = np.asarray(idx)
+    out = aligned_empty(a.shape[:axis] + idx.shape + a.shape[axis + 1:], a.dtype)
+    return a.take(idx, axis=axis, out=out, mode="clip")     # in range: clip changes nothing, 'raise' buffers
+
+
 # ----------------------------------------------------------------------------
 # per-leaf codecs
 # ----------------------------------------------------------------------------
@@ -214,7 +237,7 @@ class _Leaf:
         """
         if self.kind == "tri":
             b = enc.shape[0]
-            out = enc.take(self.expand, axis=1)
+            out = _take(enc, self.expand, axis=1)
             return out.reshape((b, self.c, self.c) + self.lead)
         return enc
 
@@ -322,7 +345,7 @@ class _Frames:
         self.data, self.size = new, new_size
 
     def gather(self, ids):
-        return self.data.take(ids % self.size, axis=0)
+        return _take(self.data, ids % self.size)
 
     @property
     def nbytes_used(self):
@@ -352,7 +375,7 @@ class _ObsStore:
         return [arr[slot].copy() for arr in self.arrays]
 
     def gather(self, slots):
-        return [arr.take(slots, axis=0) for arr in self.arrays]
+        return [_take(arr, slots) for arr in self.arrays]
 
     def resize(self, new_size, live_ids):
         """Reallocate with ``new_size`` slots keeping entries ``live_ids`` (slot = id mod size)."""
@@ -811,8 +834,8 @@ class ReplayBuffer:
         idx = self._draw(batch_size)
         obs, nxt = self._gather_stored(idx)
         # ndarray.take is several times faster than fancy indexing for row gathers
-        return Transition(self._finish(obs, full), self._action.take(idx, axis=0), self._reward.take(idx),
-                          self._discount.take(idx), self._finish(nxt, full))
+        return Transition(self._finish(obs, full), _take(self._action, idx), _take(self._reward, idx),
+                          _take(self._discount, idx), self._finish(nxt, full))
 
     def sample(self, batch_size):
         """A :class:`Transition` batch of ``batch_size`` uniformly drawn transitions."""
