@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 from residual_bench.calibration import OracleResidual, parse_overrides, task_overrides
-from residual_bench.protocol.core import ZeroResidual, expert_return, residual_env, run_episode
+from residual_bench.protocol.core import expert_return, residual_env, run_episode
 from residual_bench.registry import resolve
 
 VERSION = "v2"
@@ -26,13 +26,12 @@ def draws(spec, seeds):
     """``(seed, lo, hi, c, expert, oracle)`` per seed of the resolved mismatch task ``spec``."""
     rows = []
     for seed in seeds:
-        e = residual_env(spec, seed)
-        expert = run_episode(e, ZeroResidual(e.m))
-        params = e.privileged_info()["params"]
-        m, c = np.asarray(params["matrix"]), np.asarray(params["biases"])
-        k = np.abs(m).sum(1)
+        expert = expert_return(spec, seed)
         e = residual_env(spec, seed)
         oracle = run_episode(e, OracleResidual(e))
+        params = e.privileged_info()["params"]      # the draw of this seed's episode
+        m, c = np.asarray(params["matrix"]), np.asarray(params["biases"])
+        k = np.abs(m).sum(1)
         rows.append((seed, k - c, k + c, c, expert, oracle))
     return rows
 
