@@ -44,7 +44,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from encoder_speed import Case, learner_update  # noqa: E402
 
-from residual_bench.agents.replay import ALIGN  # noqa: E402
+from residual_bench.agents.replay import ALIGN, aligned_empty  # noqa: E402
 from residual_bench.features.encoders import make_encoder  # noqa: E402
 
 CASES = ("hopper/raw", "ant/action_rg2d_full", "walker2d/action_rg2d_seq", "ant/action_rg2d_seq")
@@ -53,9 +53,7 @@ CASES = ("hopper/raw", "ant/action_rg2d_full", "walker2d/action_rg2d_seq", "ant/
 def numpy_aligned_copy(x):
     """A copy of ``x`` whose data start 16 bytes past an ALIGN boundary (numpy's usual alignment)."""
     x = np.asarray(x)
-    raw = np.empty(x.nbytes + 2 * ALIGN, np.uint8)
-    off = (-raw.ctypes.data) % ALIGN + 16
-    out = raw[off:off + x.nbytes].view(x.dtype).reshape(x.shape)
+    out = aligned_empty((x.nbytes + ALIGN,), np.uint8)[16:16 + x.nbytes].view(x.dtype).reshape(x.shape)
     out[...] = x
     return out
 
