@@ -158,6 +158,7 @@ def test_rg2d_seq_holds_every_stride_th_tensor_and_computes_only_those():
     assert calls == [t for t in range(1, len(seq)) if (t - 1) % stride == 0]
     assert np.count_nonzero(seq[-1]) > 0
 
+
 class ConstantRep:
     privileged = False
 
