@@ -13,6 +13,8 @@ the encoder ``make_encoder`` gives it (as ``protocol.core.train_residual`` build
   action_rg2d_seq bilstm x^T g the same, its embedding's kernel gradient as XLA computes it
                                for a plain ``nn.Dense`` (the v1 BiLSTM before ``wide_input_dot``)
   action_rg2d_seq mix          + the (S, K, C, C) sequence, default per-step embedding + temporal mixing
+  ... (full frames)            the same encoder with the replay keeping the sequence's frames in full
+                               (the layout before 2026-12-25: batches of full frames, not triangles)
 
 Two per-training-step costs of each agent are timed:
 
@@ -72,7 +74,9 @@ import numpy as np  # noqa: E402
 
 import residual_bench as rb  # noqa: E402
 from residual_bench.agents import make_environment_spec  # noqa: E402
+from residual_bench.agents.replay import Triangles  # noqa: E402
 from residual_bench.agents.sac import SACAgent  # noqa: E402
+from residual_bench.agents.sac import acting  # noqa: E402
 from residual_bench.features import RepresentationEnv  # noqa: E402
 from residual_bench.features.encoders import FLAT_KEYS, RGBiLSTM, make_encoder  # noqa: E402
 from residual_bench.protocol.core import residual_config  # noqa: E402
@@ -93,6 +97,7 @@ class ReadOnlyEncoder(nn.Module):
             if k in FLAT_KEYS:
                 parts.append(x)
             else:
+                x = x.entries if isinstance(x, Triangles) else x         # read what the replay hands over
                 s = jnp.sum(x.reshape(x.shape[:1] + (-1,)), axis=-1, keepdims=True)
                 parts.append(s * self.param(f"{k}_w", nn.initializers.ones, (1, 1)))
         return jnp.concatenate(parts, axis=-1)
@@ -118,6 +123,24 @@ def plain_grad_bilstm(spec):
     return PlainGradBiLSTMEncoder(tuple(make_encoder(spec, kind="conv").keys))
 
 
+def full_frames(factory):
+    """``factory`` with a replay that keeps sequence frames in full (the reference layout)."""
+    def make(spec):
+        return factory(spec)
+    make.full_frames = True
+    return make
+
+
+def _full_frames_layout(observation_spec, float16=False):
+    layout = _replay_layout(observation_spec, float16)
+    if "symmetric" in layout:
+        layout["symmetric"] = tuple(k for k in layout["symmetric"] if k not in layout["sequences"])
+    return layout
+
+
+_replay_layout = acting.replay_layout
+
+
 # (label, representation, encoder factory, goal in x raw, v1?, floor?)
 VARIANTS = (
     ("raw", "raw", make_encoder, None, False, False),
@@ -128,6 +151,9 @@ VARIANTS = (
     ("action_rg2d_seq bilstm (v1)", "action_rg2d_seq", lambda s: make_encoder(s, kind="conv"), None, True, False),
     ("action_rg2d_seq bilstm x^T g", "action_rg2d_seq", plain_grad_bilstm, None, True, False),
     ("action_rg2d_seq mix", "action_rg2d_seq", make_encoder, 3.0, False, False),
+    ("action_rg2d_seq mix (full frames)", "action_rg2d_seq", full_frames(make_encoder), None, False, False),
+    ("action_rg2d_seq bilstm (full frames)", "action_rg2d_seq", full_frames(lambda s: make_encoder(s, kind="conv")),
+     None, True, False),
     ("action_rg2d_seq read floor", "action_rg2d_seq", read_only, None, False, True),
 )
 
@@ -168,7 +194,12 @@ class Case:
         self.obs_spec = dict(spec.observations)
         config = residual_config("standard", min_replay_size=batch_size, batch_size=batch_size,
                                  max_replay_size=batch_size + 64)
-        self.agent = SACAgent(spec, config, seed=seed, encoder=encoder_factory(self.obs_spec))
+        if getattr(encoder_factory, "full_frames", False):
+            acting.replay_layout = _full_frames_layout
+        try:
+            self.agent = SACAgent(spec, config, seed=seed, encoder=encoder_factory(self.obs_spec))
+        finally:
+            acting.replay_layout = _replay_layout
         rng = np.random.default_rng(seed)
         m = spec.actions.shape[0]
         for _ in range(batch_size + 32):
@@ -229,7 +260,7 @@ def run_env(env_name, variants, args):
     for label, rep, factory, goal in variants:
         t = time.perf_counter()
         cases.append((label, goal, Case(env_name, rep, factory, args.batch)))
-        print(f"  [{env_name}] built and compiled {label:<30s} {time.perf_counter() - t:6.1f} s", flush=True)
+        print(f"  [{env_name}] built and compiled {label:<36s} {time.perf_counter() - t:6.1f} s", flush=True)
     rows = {label: {"upd": [], "act": [], "upd_cpu": [], "act_cpu": [], "loop": [], "loop_cpu": []}
             for label, _, _ in cases}
     if args.end_to_end:
@@ -252,7 +283,7 @@ def run_env(env_name, variants, args):
     print(f"\n{env_name}: observation {shapes['observation']}, rg2d {shapes.get('rg2d')}, "
           f"rg2d_seq {shapes.get('rg2d_seq')}; batch {args.batch}; {args.rounds} rounds of "
           f"({args.updates} updates + {args.acts} acts) per variant; load average {os.getloadavg()[0]:.1f}")
-    hdr = (f"{'variant':<30s} {'update ms':>9s} {'act ms':>7s} {'step ms':>8s} {'x raw':>6s} "
+    hdr = (f"{'variant':<36s} {'update ms':>9s} {'act ms':>7s} {'step ms':>8s} {'x raw':>6s} "
            f"{'update x raw':>12s} {'step CPU ms':>11s} {'CPU x raw':>9s}  goal")
     print(hdr)
     print("-" * len(hdr))
@@ -268,20 +299,20 @@ def run_env(env_name, variants, args):
         xu = _med([s / s0 for s, s0 in zip(d["upd"], raw["upd"])])
         xc = _med([s / s0 for s, s0 in zip(cpu, cpu_raw)])
         verdict = "" if goal is None else f"<= {goal:g}x: {'met' if x <= goal else 'NOT met'}"
-        print(f"{label:<30s} {_med(d['upd']) * 1e3:9.2f} {_med(d['act']) * 1e3:7.3f} {_med(step) * 1e3:8.2f} "
+        print(f"{label:<36s} {_med(d['upd']) * 1e3:9.2f} {_med(d['act']) * 1e3:7.3f} {_med(step) * 1e3:8.2f} "
               f"{x:6.2f} {xu:12.2f} {_med(cpu) * 1e3:11.2f} {xc:9.2f}  {verdict}", flush=True)
         results.append((label, x, goal))
     if args.end_to_end:
         print(f"\n{env_name}, end to end ({args.end_to_end} training-loop steps per round: act, env step with "
               f"the features, replay add, replay sample + update)")
-        hdr = f"{'variant':<30s} {'ms/step':>8s} {'x raw':>6s} {'CPU ms':>8s} {'CPU x raw':>9s}"
+        hdr = f"{'variant':<36s} {'ms/step':>8s} {'x raw':>6s} {'CPU ms':>8s} {'CPU x raw':>9s}"
         print(hdr)
         print("-" * len(hdr))
         for label, _, _ in cases:
             d = rows[label]
             x = _med([s / s0 for s, s0 in zip(d["loop"], raw["loop"])])
             xc = _med([s / s0 for s, s0 in zip(d["loop_cpu"], raw["loop_cpu"])])
-            print(f"{label:<30s} {_med(d['loop']) * 1e3:8.2f} {x:6.2f} {_med(d['loop_cpu']) * 1e3:8.2f} {xc:9.2f}",
+            print(f"{label:<36s} {_med(d['loop']) * 1e3:8.2f} {x:6.2f} {_med(d['loop_cpu']) * 1e3:8.2f} {xc:9.2f}",
                   flush=True)
     return results
 

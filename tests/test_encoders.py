@@ -237,3 +237,79 @@ def test_the_bilstm_embedding_is_a_dense_layer_with_a_faster_kernel_gradient():
     assert float(jnp.max(jnp.abs(gn["params"]["Dense_0"]["kernel"]))) > 0
     with pytest.raises(ValueError, match="dense layer's dot"):
         E.wide_input_dot(jnp.ones((2, 3)), jnp.ones((2, 4)), (((0,), (0,)), ((), ())))
+
+
+@pytest.mark.parametrize("module", [E.RGSeqMix, E.RGBiLSTM])
+def test_sequence_encoders_read_triangle_frames_as_the_full_tensors(module):
+    """A replay batch of sequence frames kept as upper triangles (``Triangles``) meets the
+    same parameters (names, shapes, init) and gives the same outputs and gradients as the
+    full symmetric tensors, up to float32 rounding: the learner trains the same model."""
+    from residual_bench.agents.replay import Triangles
+
+    c = 6
+    x = _sym(np.random.default_rng(11), (4, 3, 2, c, c))
+    iu, ju = np.triu_indices(c)
+    t = Triangles(x[..., iu, ju], c)
+    np.testing.assert_array_equal(np.asarray(t.full()), np.asarray(x))
+    m = module()
+    pf, pt = m.init(jax.random.PRNGKey(2), x), m.init(jax.random.PRNGKey(2), t)
+    assert jax.tree_util.tree_structure(pf) == jax.tree_util.tree_structure(pt)
+    for a, b in zip(jax.tree_util.tree_leaves(pf), jax.tree_util.tree_leaves(pt)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    yf, yt = jax.jit(m.apply)(pf, x), jax.jit(m.apply)(pf, t)
+    assert yf.shape == yt.shape == (4, m.out if module is E.RGSeqMix else 2 * m.hidden)
+    np.testing.assert_allclose(np.asarray(yt), np.asarray(yf), rtol=1e-5, atol=1e-5)
+    gf = jax.jit(jax.grad(lambda p: jnp.sum(jnp.sin(m.apply(p, x)))))(pf)
+    gt = jax.jit(jax.grad(lambda p: jnp.sum(jnp.sin(m.apply(p, t)))))(pf)
+    for a, b in zip(jax.tree_util.tree_leaves(gf), jax.tree_util.tree_leaves(gt)):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-5)
+
+
+def test_fold_triangles_gives_each_entry_both_weights():
+    c = 4
+    w = jnp.arange(2 * 2 * c * c, dtype=jnp.float32).reshape(2, 2 * c * c)     # (features, L C C), L = 2
+    folded = np.asarray(E.fold_triangles(w, c, axis=1))
+    iu, ju = np.triu_indices(c)
+    full = np.asarray(w).reshape(2, 2, c, c)
+    want = full[..., iu, ju] + np.where(iu != ju, full[..., ju, iu], 0)
+    np.testing.assert_array_equal(folded, want.reshape(2, -1))
+    np.testing.assert_array_equal(np.asarray(E.fold_triangles(w.T, c, axis=0)), folded.T)
+
+
+def test_sac_update_on_triangle_frames_matches_the_update_on_full_frames(monkeypatch):
+    """The replay hands the learner its sequence frames as triangles; two agents of one seed,
+    one whose replay keeps the frames in full, reach the same parameters (float32 rounding)."""
+    from residual_bench.agents.replay import Triangles
+    from residual_bench.agents.sac import SACAgent, SACConfig, acting
+    from residual_bench.agents.specs import EnvironmentSpec
+
+    obs_spec = _spec(5, 2, rg2d_seq=(3, 2, 6, 6))
+    spec = EnvironmentSpec(obs_spec, specs.BoundedArray((2,), np.float64, -1.0, 1.0),
+                           specs.Array((), np.float64), specs.BoundedArray((), np.float64, 0.0, 1.0))
+    config = SACConfig(min_replay_size=40, batch_size=16, hidden_sizes=(16, 16), learning_rate=3e-3)
+    layout = acting.replay_layout
+
+    def agent(full_frames, kind):
+        if full_frames:
+            monkeypatch.setattr(acting, "replay_layout", lambda s, f=False: {**layout(s, f), "symmetric": ()})
+        a = SACAgent(spec, config, seed=0, encoder=E.make_encoder(obs_spec, kind=kind))
+        monkeypatch.setattr(acting, "replay_layout", layout)
+        rng = np.random.default_rng(3)
+        for _ in range(48):
+            o = {"observation": rng.standard_normal(5), "expert_action": rng.uniform(-1, 1, 2),
+                 "rg2d_seq": np.asarray(_sym(rng, (3, 2, 6, 6)))}
+            o2 = dict(o, rg2d_seq=np.asarray(_sym(rng, (3, 2, 6, 6))))
+            a.replay.add(o, rng.uniform(-1, 1, 2), rng.standard_normal(), 1.0, o2)
+        for _ in range(3):
+            a.learner.step()
+        return a
+
+    for kind in ("fast", "conv"):
+        tri, full = agent(False, kind), agent(True, kind)
+        decoded = jax.jit(tri.replay.decoder)(tri.replay.sample_compact(4))
+        assert isinstance(decoded.observation["rg2d_seq"], Triangles)
+        assert not isinstance(jax.jit(full.replay.decoder)(full.replay.sample_compact(4)).observation["rg2d_seq"],
+                              Triangles)
+        for a, b in zip(jax.tree_util.tree_leaves(tri.learner.get_variables(["policy", "critic"])),
+                        jax.tree_util.tree_leaves(full.learner.get_variables(["policy", "critic"]))):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)

@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from residual_bench.agents.replay import ReplayBuffer, ReplayMemoryError, Transition
+from residual_bench.agents.replay import ReplayBuffer, ReplayMemoryError, Transition, Triangles
 
 K, C, S = 2, 5, 4
 
@@ -113,7 +113,55 @@ def test_compact_batches_decode_to_the_same_batch():
     for _ in range(3):
         compact = buf.sample_compact(32)
         assert compact.observation["rg2d"].shape == (32, C, C, K)  # entries-major: one take
-        _assert_same(jax.tree_util.tree_map(np.asarray, decode(compact)), ref.sample(32))
+        assert compact.next_observation["rg2d_seq"].shape == (32, S, K, C * (C + 1) // 2)
+        decoded = decode(compact)
+        assert isinstance(decoded.observation["rg2d_seq"], Triangles)   # the encoders read it as is
+        _assert_same(_full(decoded), ref.sample(32))
+
+
+def _full(batch):
+    """A decoded compact batch with its :class:`Triangles` expanded: what ``sample`` gives."""
+    return jax.tree_util.tree_map(lambda x: np.asarray(x.full() if isinstance(x, Triangles) else x), batch,
+                                  is_leaf=lambda x: isinstance(x, Triangles))
+
+
+def test_sequence_frames_are_kept_as_triangles_and_digest_as_full_frames():
+    """Half the bytes per new frame, and the same digests as frames kept in full (a portable
+    training state saved before frames were triangles rebuilds to its saved digest)."""
+    tri = ReplayBuffer(30, seed=3, **LAYOUT)
+    full = ReplayBuffer(30, seed=3, symmetric=("rg2d",), sequences=("rg2d_seq",))
+    for tr in stream(6, 25):
+        tri.add(*tr)
+        full.add(*tr)
+    fr_tri, fr_full = tri._frames[tri._names.index("['rg2d_seq']")], full._frames[full._names.index("['rg2d_seq']")]
+    assert fr_tri.data.shape[1:] == (K, C * (C + 1) // 2) and fr_full.data.shape[1:] == (K, C, C)
+    assert tri.nbytes < full.nbytes
+    assert tri.content_digest() == full.content_digest()
+    assert tri.leaf_digests() == full.leaf_digests()
+    _assert_same(tri.sample(20), full.sample(20))
+
+
+def test_a_buffer_pickled_before_triangle_frames_still_samples_the_same():
+    import pickle
+
+    old = ReplayBuffer(12, seed=4, **LAYOUT)
+    ref = NaiveReplay(12, seed=4)
+    for tr in stream(8, 30):
+        old.add(*tr)
+        ref.add(*tr)
+    k = old._names.index("['rg2d_seq']")
+    lf, fr = old._leaves[k], old._frames[k]
+    fr.data = lf.expand_frames(fr.data)           # as such a buffer stored them: in full
+    lf.frame_tri = False
+    for attr in ("frame_tri", "frame_enc_shape", "c", "iu", "ju", "expand"):
+        lf.__dict__.pop(attr, None)
+    back = pickle.loads(pickle.dumps(old))
+    assert not back._leaves[k].frame_tri
+    _assert_same(back.sample(25), ref.sample(25))
+    for tr in stream(9, 10):
+        back.add(*tr)
+        ref.add(*tr)
+    _assert_same(back.sample(25), ref.sample(25))
 
 
 @pytest.mark.parametrize("layout", [{}, LAYOUT])
@@ -193,6 +241,22 @@ def test_symmetric_leaf_that_is_not_symmetric_is_stored_in_full():
     _assert_same(buf.sample(30), ref.sample(30))
 
 
+def test_sequence_frame_that_is_not_symmetric_stores_the_frames_in_full():
+    ref, buf = NaiveReplay(7, seed=3), ReplayBuffer(7, seed=3, **LAYOUT)
+    tr = stream(10, 24, stride=1)
+    for i, x in enumerate(tr):
+        if i == 13:
+            x[4]["rg2d_seq"] = x[4]["rg2d_seq"].copy()
+            x[4]["rg2d_seq"][-1] += np.triu(np.ones((C, C)), 1)
+            with pytest.warns(RuntimeWarning, match="not symmetric"):
+                buf.add(*x)
+        else:
+            buf.add(*x)
+        ref.add(*x)
+    _assert_same(buf.sample(30), ref.sample(30))
+    _assert_same(_full(jax.jit(buf.decoder)(buf.sample_compact(30))), ref.sample(30))
+
+
 def test_same_seed_same_draws():
     def draws(seed):
         buf = ReplayBuffer(8, seed=seed, **LAYOUT)
@@ -210,8 +274,8 @@ def test_footprint_and_memory_check():
     buf = ReplayBuffer(400_000, symmetric=("rg2d_seq",), sequences=("rg2d_seq",))
     fp = buf.footprint(spec, (8,))
     assert fp["old"] == 2 * (105 * 4 + 8 * 4 + 8 * 4 * 32 * 32 * 4) + 8 * 4 + 8
-    # once: obs + expert action + 8 frame ids + one new full frame per step (at most)
-    assert fp["total"] == pytest.approx(105 * 4 + 32 + 64 + 4 * 32 * 32 * 4 + 32 + 16, rel=1e-4)
+    # once: obs + expert action + 8 frame ids + one new frame per step (at most), its upper triangles
+    assert fp["total"] == pytest.approx(105 * 4 + 32 + 64 + 4 * 528 * 4 + 32 + 16, rel=1e-4)
     with pytest.raises(ReplayMemoryError, match=r"KB per transition x max_replay_size 400000 = .* GB.*"
                                                 r"only 1.00 GB"):
         buf.check_memory(spec, (8,), available=1e9)

@@ -21,6 +21,12 @@ storing every ``(obs, action, reward, discount, next_obs)`` in full returns)
   shared between observations: each observation keeps S frame indices, and a
   new frame is stored only when the sequence shifted (detected by comparing
   with the previous observation bitwise; anything else stores all S frames).
+  A sequence leaf also named in ``symmetric`` stores each frame as upper
+  triangles (frames checked bitwise as they are stored; one that is not
+  symmetric converts the frames back to full, with a warning). ``sample``
+  expands them; ``sample_compact`` hands them to the jitted update as
+  :class:`Triangles`, which the encoders read without expanding them (half
+  the bytes to gather and to read).
 * **float16** (leaves named in ``float16``, opt-in): stored at half precision
   (relative rounding error <= 2**-11, values must be finite and below 65504 in
   magnitude). This is the only lossy option; it is off by default.
@@ -165,14 +171,68 @@ def _take(a, idx, axis=0):
 # per-leaf codecs
 # ----------------------------------------------------------------------------
 
+@jax.tree_util.register_pytree_node_class
+class Triangles:
+    """A compact batch's symmetric tensors as their upper triangles (with the diagonal).
+
+    ``entries``: ``(..., C (C + 1) / 2)``, the entries of the last two axes of the
+    tensors ``(..., C, C)`` in ``numpy.triu_indices(C)`` order; ``c``: C. What
+    :meth:`ReplayBuffer.sample_compact` gives for a sequence leaf stored as
+    triangles, decoded inside the jitted update by its :class:`BatchDecoder`; an
+    encoder that reads it (``features.encoders``) sees every entry once, where
+    the full tensor holds each off-diagonal entry twice. :meth:`full` expands it.
+    """
+
+    def __init__(self, entries, c):
+        self.entries = entries
+        self.c = int(c)
+
+    def tree_flatten(self):
+        return (self.entries,), self.c
+
+    @classmethod
+    def tree_unflatten(cls, c, children):
+        return cls(children[0], c)
+
+    @property
+    def lead(self):
+        """The shape before the two tensor axes."""
+        return tuple(self.entries.shape[:-1])
+
+    def astype(self, dtype):
+        return Triangles(self.entries.astype(dtype), self.c)
+
+    def full(self):
+        """The tensors ``lead + (C, C)`` (a gather; jax or numpy, as the entries are)."""
+        expand = triangle_expand(self.c)
+        return self.entries[..., expand].reshape(self.lead + (self.c, self.c))
+
+
+def triangle_expand(c):
+    """Indices into ``triu_indices(c)`` entries that give the flat symmetric ``c x c`` tensor."""
+    iu, ju = np.triu_indices(c)
+    pos = np.zeros((c, c), np.intp)
+    pos[iu, ju] = np.arange(iu.size)
+    pos[ju, iu] = np.arange(iu.size)
+    return pos.reshape(-1)
+
+
 class _Leaf:
     """How one observation leaf is stored.
 
     ``kind``: ``plain`` (the array as is), ``tri`` (upper triangle of the last two
     axes, stored entries-major: ``(ntri,) + lead``, so that expanding a batch is
     one contiguous take), or ``seq`` (S frame indices into a shared frame store;
-    frames plain). ``enc_shape``: the per-observation stored shape.
+    frames plain, or with ``frame_tri`` their upper triangles, ``frame_enc_shape``
+    ``lead + (ntri,)``). ``enc_shape``: the per-observation stored shape.
     """
+
+    frame_tri = False          # leaves pickled before frames could be triangles
+
+    def __setstate__(self, d):
+        self.__dict__.update(d)
+        if self.kind == "seq" and "frame_enc_shape" not in d:
+            self.frame_enc_shape = self.frame_shape      # pickled before: frames in full
 
     def __init__(self, name, shape, dtype, symmetric, sequence, half):
         self.name = name
@@ -183,6 +243,8 @@ class _Leaf:
         self.kind = "plain"
         if sequence and len(self.shape) >= 2 and self.shape[0] >= 1:
             self.kind = "seq"
+            self.frame_tri = bool(symmetric) and len(self.shape) >= 3 and \
+                self.shape[-1] == self.shape[-2] and self.shape[-1] > 1
         elif symmetric and len(self.shape) >= 2 and self.shape[-1] == self.shape[-2] and self.shape[-1] > 1:
             self.kind = "tri"
         self._setup()
@@ -193,17 +255,20 @@ class _Leaf:
             self.seq_len = shape[0]
             self.frame_shape = shape[1:]
             self.enc_shape = (self.seq_len,)
+            self.frame_enc_shape = self.frame_shape
+            if self.frame_tri:
+                c = shape[-1]
+                self.c = c
+                self.iu, self.ju = np.triu_indices(c)
+                self.expand = triangle_expand(c)
+                self.frame_enc_shape = shape[1:-2] + (self.iu.size,)
         elif self.kind == "tri":
             c = shape[-1]
             self.c = c
             self.lead = shape[:-2]
-            iu, ju = np.triu_indices(c)
-            self.iu, self.ju = iu, ju
-            pos = np.zeros((c, c), np.intp)
-            pos[iu, ju] = np.arange(iu.size)
-            pos[ju, iu] = np.arange(iu.size)
-            self.expand = pos.reshape(-1)
-            self.enc_shape = (iu.size,) + self.lead
+            self.iu, self.ju = np.triu_indices(c)
+            self.expand = triangle_expand(c)
+            self.enc_shape = (self.iu.size,) + self.lead
         else:
             self.enc_shape = shape
 
@@ -226,6 +291,18 @@ class _Leaf:
         if self.kind == "tri":
             return np.ascontiguousarray(np.moveaxis(x[..., self.iu, self.ju], -1, 0))
         return x
+
+    def encode_frames(self, frames):
+        """Frames ``(n,) + frame_shape`` (cast) -> as the frame store keeps them."""
+        if self.frame_tri:
+            return np.ascontiguousarray(frames[..., self.iu, self.ju])
+        return frames
+
+    def expand_frames(self, stored):
+        """Stored frames ``(n,) + frame_enc_shape`` -> ``(n,) + frame_shape`` (a take)."""
+        if self.frame_tri:
+            return _take(stored, self.expand, axis=stored.ndim - 1).reshape(stored.shape[:-1] + (self.c, self.c))
+        return stored
 
     # -- decoding batches ---------------------------------------------------------
     def decode_fast(self, enc):
@@ -253,6 +330,8 @@ class _Leaf:
 
     def jit_spec(self):
         """Hashable description of the in-jit decoding (None: nothing to do)."""
+        if self.kind == "seq" and self.frame_tri:
+            return ("triangles", self.c, str(self.dtype) if self.half else None)
         if self.kind == "tri" or self.half:
             return (self.kind == "tri", len(self.lead) if self.kind == "tri" else 0,
                     str(self.dtype) if self.half else None)
@@ -263,12 +342,15 @@ class _Leaf:
                                                              self.store_dtype.itemsize)
 
     def nbytes_per_frame(self):
-        return int(np.prod(self.frame_shape, dtype=np.int64)) * self.store_dtype.itemsize
+        return int(np.prod(self.frame_enc_shape, dtype=np.int64)) * self.store_dtype.itemsize
 
 
 def _jit_decode_leaf(x, spec):
     import jax.numpy as jnp
 
+    if spec[0] == "triangles":
+        _, c, dtype = spec
+        return Triangles(x if dtype is None else x.astype(dtype), c)
     tri, nl, dtype = spec
     if tri:
         x = jnp.moveaxis(x, (1, 2), (nl + 1, nl + 2))
@@ -281,7 +363,9 @@ class BatchDecoder:
     """In-jit decoding of :meth:`ReplayBuffer.sample_compact` batches (hashable).
 
     ``decoder(batch)`` inside a jitted function turns a compact batch into the
-    batch ``sample`` returns (same values, bit for bit).
+    batch ``sample`` returns (same values, bit for bit), but for sequences stored
+    as triangles, which it leaves as :class:`Triangles` (``.full()`` is what
+    ``sample`` returns).
     """
 
     def __init__(self, treedef, specs):
@@ -323,11 +407,11 @@ class _Frames:
     def __init__(self, leaf, size):
         self.leaf = leaf
         self.size = int(size)
-        self.data = np.zeros((self.size,) + leaf.frame_shape, leaf.store_dtype)
+        self.data = np.zeros((self.size,) + leaf.frame_enc_shape, leaf.store_dtype)
         self.next_id = 0
 
     def alloc(self, frames, oldest_live):
-        """Store ``frames`` (n, *frame_shape); returns their ids. ``oldest_live``:
+        """Store ``frames`` (n, *frame_enc_shape); returns their ids. ``oldest_live``:
         the smallest id any live observation may still reference."""
         n = frames.shape[0]
         while self.next_id + n - self.size > oldest_live:
@@ -506,7 +590,7 @@ class ReplayBuffer:
         for k in sorted(self._frames):
             fr = self._frames[k]
             h.update(json.dumps([k, fr.next_id, fr.size]).encode())
-            _hash_array(h, fr.data[:min(fr.next_id, fr.size)])
+            self._hash_frames(h, k)
         for a in (self._action, self._reward, self._discount, self._boundary):
             _hash_array(h, a[:n])
         return h.hexdigest()
@@ -525,14 +609,24 @@ class ReplayBuffer:
         n, out = self._count, {}
         for i, lf in enumerate(self._leaves):
             h = hashlib.sha256()
-            parts = [self._main.arrays[i][:n + 1], self._term.arrays[i]]
-            if i in self._frames:
-                fr = self._frames[i]
-                parts.append(fr.data[:min(fr.next_id, fr.size)])
-            for a in parts:
+            for a in (self._main.arrays[i][:n + 1], self._term.arrays[i]):
                 _hash_array(h, a)
+            if i in self._frames:
+                self._hash_frames(h, i)
             out[self._names[i]] = h.hexdigest()
         return out
+
+    def _hash_frames(self, h, k):
+        """Feed seq leaf ``k``'s stored frames to ``h`` as full frames (in chunks): a
+        digest does not depend on whether the frames are kept as triangles."""
+        fr, lf = self._frames[k], self._leaves[k]
+        data = fr.data[:min(fr.next_id, fr.size)]
+        if not lf.frame_tri:
+            _hash_array(h, data)
+            return
+        h.update(f"{data.dtype.str}{tuple(int(v) for v in (data.shape[0],) + lf.frame_shape)}".encode())
+        for s in range(0, data.shape[0], 1024):
+            h.update(np.ascontiguousarray(lf.expand_frames(data[s:s + 1024])).tobytes())
 
     def _check_unwrapped(self, why):
         """ValueError (``why`` says what is lost) once more transitions were added than the ring holds."""
@@ -672,14 +766,19 @@ class ReplayBuffer:
     def _frame_ids(self, k, x, prev_x, prev_ids):
         """Frame ids for seq leaf ``k`` with (cast) value ``x``, given the observation
         it follows (``prev_x``, ``prev_ids``; None for an episode start)."""
-        frames = self._frames[k]
         if prev_x is not None:
             if _same(x, prev_x):
                 return prev_ids
             if x.shape[0] > 1 and _same(x[:-1], prev_x[1:]):
-                new = frames.alloc(x[-1:], self._oldest_live_frame(k))
+                new = self._store_frames(k, x[-1:])
                 return np.concatenate([prev_ids[1:], new])
-        return frames.alloc(x, self._oldest_live_frame(k))
+        return self._store_frames(k, x)
+
+    def _store_frames(self, k, frames):
+        lf = self._leaves[k]
+        if lf.frame_tri and not lf.symmetric_ok(frames):
+            self._demote_frames(k)
+        return self._frames[k].alloc(lf.encode_frames(frames), self._oldest_live_frame(k))
 
     def _stored(self, cast, prev_cast=None, prev_stored=None):
         if self._plain:
@@ -717,6 +816,20 @@ class ReplayBuffer:
         lf._setup()
         self._decoder = BatchDecoder(self._obs_def, [x.jit_spec() for x in self._leaves])
         self._update_flags()
+
+    def _demote_frames(self, k):
+        """Seq leaf ``k`` keeps its frames as triangles and a frame is not symmetric:
+        expand every stored frame (exactly) and keep them in full from now on."""
+        lf, fr = self._leaves[k], self._frames[k]
+        warnings.warn(f"replay: leaf {self._names[k]} has a frame that is not symmetric; storing its "
+                      "frames in full from now on", RuntimeWarning, stacklevel=4)
+        new = np.zeros((fr.size,) + lf.frame_shape, fr.data.dtype)
+        for s in range(0, fr.size, 1024):
+            new[s:s + 1024] = lf.expand_frames(fr.data[s:s + 1024])
+        fr.data = new
+        lf.frame_tri = False
+        lf._setup()
+        self._decoder = BatchDecoder(self._obs_def, [x.jit_spec() for x in self._leaves])
 
     # -- adding ----------------------------------------------------------------------
     def add(self, observation, action, reward, discount, next_observation):
@@ -813,10 +926,14 @@ class ReplayBuffer:
                 a[rows] = b
         return obs, nxt
 
-    def _frames_of(self, k, ids):
-        b = ids.shape[0]
+    def _frames_of(self, k, ids, full):
+        """The sequences of frame ids ``ids (B, S)``: ``(B,) + shape``, or with
+        triangle frames and not ``full`` the stored ``(B, S) + frame_enc_shape``."""
+        lf = self._leaves[k]
         fr = self._frames[k].gather(ids.reshape(-1))
-        return fr.reshape((b,) + self._leaves[k].shape)
+        if full:
+            fr = lf.expand_frames(fr)
+        return fr.reshape(ids.shape + fr.shape[1:])
 
     def _finish(self, stored, full):
         if self._plain:
@@ -824,7 +941,7 @@ class ReplayBuffer:
         out = []
         for k, (lf, x) in enumerate(zip(self._leaves, stored)):
             if lf.kind == "seq":
-                x = self._frames_of(k, x)
+                x = self._frames_of(k, x, full)
                 out.append(x.astype(lf.dtype) if (full and lf.half) else x)
             else:
                 out.append(lf.decode_full(x) if full else lf.decode_fast(x))
@@ -843,6 +960,8 @@ class ReplayBuffer:
 
     def sample_compact(self, batch_size):
         """Like :meth:`sample` (same draws from the generator), but symmetric leaves come
-        as ``(B, C, C) + lead`` and float16 leaves stay float16: ``self.decoder(batch)``
-        inside a jitted function gives exactly what ``sample`` would have returned."""
+        as ``(B, C, C) + lead``, sequences kept as triangles as their stored entries
+        ``(B, S) + lead + (ntri,)``, and float16 leaves stay float16:
+        ``self.decoder(batch)`` inside a jitted function gives exactly what ``sample``
+        would have returned (sequences as :class:`Triangles`, whose ``full()`` it is)."""
         return self._sample(batch_size, full=False)

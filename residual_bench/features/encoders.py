@@ -82,6 +82,21 @@ reads it in its two weight gradients. Fewer passes need the learner's help: one 
 shared by actor and critic (SAC-AE style), or the policy's and critic's
 first-layer matmuls on the same input merged into one.
 
+*Triangle frames (2026-12-25).* The replay keeps a sequence's frames as their
+upper triangles and hands the learner :class:`~residual_bench.agents.replay.Triangles`
+(``C (C + 1) / 2`` entries per depth, 528 of 1024 at C = 32). Both sequence
+encoders' first layer is linear in the tensor, so it reads the triangles through
+its kernel folded onto them (:func:`fold_triangles`, :class:`TriangleDense`): the
+same parameters, initialisation and gradient function, values equal to float32
+rounding, and half the bytes to gather and to read. Acting (the env's full
+tensors, batch 1) is unchanged, so a shipped policy evaluates bit for bit as
+before; training is deterministic per seed but not bit-identical to the code
+before (the first layer's sums run in another order). Measured on one core of
+the Zen 5 EPYC beside a training, ``benchmarks/encoder_speed.py`` with its
+``(full frames)`` rows as the old layout: a whole training step of ``mix`` 4.39
+-> 2.76x raw on walker2d and 6.02 -> 4.00x on ant, of the BiLSTM 11.3 -> 8.2x
+and 18.0 -> 14.5x.
+
 The v1 BiLSTM (the encoder v1 and v2 train with) keeps its parameters and its
 forward values, but its embedding's kernel gradient is computed as ``g^T x`` and
 only then transposed (:func:`wide_input_dot`, 2026-12-24): one SAC update on one
@@ -99,6 +114,9 @@ from typing import Callable, Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from residual_bench.agents.replay import Triangles
 
 FLAT_KEYS = ("observation", "expert_action", "features")
 TENSOR_KEYS = ("rg2d", "rg2d_seq")
@@ -164,6 +182,46 @@ def _wide_input_dot_bwd(dimension_numbers, precision, res, g):
 wide_input_dot.defvjp(_wide_input_dot_fwd, _wide_input_dot_bwd)
 
 
+def fold_triangles(kernel, c, axis):
+    """A linear layer's kernel over flat symmetric tensors -> the same layer over their
+    upper triangles (:class:`~residual_bench.agents.replay.Triangles` entries).
+
+    ``kernel``'s ``axis`` indexes ``(L, C, C)`` flattened (L = what precedes the two
+    tensor axes, e.g. the K depths); the result's indexes ``(L, C (C + 1) / 2)``: the
+    weight of entry (i, j), i < j, is ``w[l, i, j] + w[l, j, i]`` (the entry stands for
+    both) and that of (i, i) is ``w[l, i, i]``. For a symmetric ``x``, ``x . w`` over
+    the full tensor equals ``triangles(x) . fold(w)`` up to float32 rounding (the sums
+    run in another order); the gradient with respect to ``w`` is the same function.
+    """
+    iu, ju = np.triu_indices(c)
+    w = jnp.moveaxis(kernel, axis, -1)
+    w = w.reshape(w.shape[:-1] + (-1, c * c))
+    folded = w[..., iu * c + ju] + jnp.where(iu != ju, w[..., ju * c + iu], 0.0)
+    folded = folded.reshape(folded.shape[:-2] + (-1,))
+    return jnp.moveaxis(folded, -1, axis)
+
+
+class TriangleDense(nn.Module):
+    """``nn.Dense`` over flat ``(L, C, C)`` tensors (its parameters: kernel ``(L C C,
+    features)``, bias), applied to their :class:`Triangles` entries ``(..., L, C (C + 1)
+    / 2)`` through :func:`fold_triangles`: the layer a replay batch of triangle
+    frames meets where the env's full tensors meet ``nn.Dense`` (same name, same
+    parameters, same values up to float32 rounding)."""
+
+    features: int
+    dot_general: Callable = jax.lax.dot_general
+
+    @nn.compact
+    def __call__(self, x: Triangles):
+        e = x.entries
+        e = e.reshape(e.shape[:-2] + (-1,))
+        frames = x.entries.shape[-2]
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (frames * x.c * x.c, self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        folded = fold_triangles(kernel, x.c, axis=0)
+        return self.dot_general(e, folded, (((e.ndim - 1,), (0,)), ((), ()))) + bias
+
+
 class RGBiLSTM(nn.Module):
     """Bidirectional LSTM over a sequence of RG tensors (S, K, C, C) (the v1 encoder).
 
@@ -177,10 +235,15 @@ class RGBiLSTM(nn.Module):
     embed_dot: Callable = wide_input_dot
 
     @nn.compact
-    def __call__(self, x):                      # (..., S, K, C, C)
-        lead, s = x.shape[:-4], x.shape[-4]
-        x = x.reshape((-1, s, x.shape[-3] * x.shape[-2] * x.shape[-1]))
-        x = nn.relu(nn.Dense(self.embed, dot_general=self.embed_dot)(x))
+    def __call__(self, x):                      # (..., S, K, C, C), or Triangles (..., S, K, C (C+1)/2)
+        if isinstance(x, Triangles):
+            lead, s = x.lead[:-2], x.lead[-2]
+            x = Triangles(x.entries.reshape((-1,) + x.entries.shape[-3:]), x.c)
+            x = nn.relu(TriangleDense(self.embed, dot_general=self.embed_dot, name="Dense_0")(x))
+        else:
+            lead, s = x.shape[:-4], x.shape[-4]
+            x = x.reshape((-1, s, x.shape[-3] * x.shape[-2] * x.shape[-1]))
+            x = nn.relu(nn.Dense(self.embed, dot_general=self.embed_dot, name="Dense_0")(x))
         bi = nn.Bidirectional(nn.RNN(nn.OptimizedLSTMCell(self.hidden)),
                               nn.RNN(nn.OptimizedLSTMCell(self.hidden)))
         y = bi(x)                               # (B, S, 2 hidden)
@@ -206,7 +269,16 @@ class DenseT(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        kernel = self.param("kernel", _fan_in_init(-1), (self.features, x.shape[-1]))
+        """``x (..., in)``, or :class:`Triangles` ``(..., L, C (C+1)/2)`` of flat ``(L, C, C)``
+        inputs (the kernel stays ``(features, L C C)``; :func:`fold_triangles`)."""
+        if isinstance(x, Triangles):
+            e = x.entries.reshape(x.lead[:-1] + (-1,))
+            size = x.entries.shape[-2] * x.c * x.c
+            kernel = self.param("kernel", _fan_in_init(-1), (self.features, size))
+            kernel = fold_triangles(kernel, x.c, axis=1)
+            x = e
+        else:
+            kernel = self.param("kernel", _fan_in_init(-1), (self.features, x.shape[-1]))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         return jnp.einsum("...d,fd->...f", x, kernel.astype(x.dtype)) + bias
 
@@ -280,9 +352,13 @@ class RGSeqMix(nn.Module):
     out: int = 32
 
     @nn.compact
-    def __call__(self, x):                       # (..., S, K, C, C)
-        lead, s = x.shape[:-4], x.shape[-4]
-        e = nn.relu(DenseT(self.embed, name="step")(x.reshape(lead + (s, -1))))   # (..., S, embed)
+    def __call__(self, x):                       # (..., S, K, C, C), or Triangles (..., S, K, C (C+1)/2)
+        if isinstance(x, Triangles):
+            lead, s = x.lead[:-2], x.lead[-2]
+            e = nn.relu(DenseT(self.embed, name="step")(x))                          # (..., S, embed)
+        else:
+            lead, s = x.shape[:-4], x.shape[-4]
+            e = nn.relu(DenseT(self.embed, name="step")(x.reshape(lead + (s, -1))))   # (..., S, embed)
         y = nn.relu(nn.Dense(self.out, name="temporal")(e.reshape(lead + (s * self.embed,))))
         return y
 
