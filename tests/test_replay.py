@@ -298,3 +298,10 @@ def test_no_warning_on_a_normal_stream():
         for x in stream(7, 30):
             buf.add(*x)
         buf.sample(5)
+
+
+def test_triangles_say_what_they_are_when_read_as_an_array():
+    t = Triangles(np.zeros((2, 3, 15), np.float32), 5)
+    assert t.lead == (2, 3) and t.full().shape == (2, 3, 5, 5)
+    with pytest.raises(AttributeError, match=r"upper triangles.*\.full\(\) gives the full tensors"):
+        t.reshape(-1)

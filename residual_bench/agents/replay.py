@@ -202,6 +202,14 @@ class Triangles:
     def astype(self, dtype):
         return Triangles(self.entries.astype(dtype), self.c)
 
+    def __getattr__(self, name):
+        if name.startswith("__") or name in ("entries", "c"):
+            raise AttributeError(name)
+        raise AttributeError(
+            f"'Triangles' has no attribute {name!r}: the replay hands a sequence's symmetric frames to the "
+            f"jitted update as their upper triangles (.entries, shape lead + (C (C + 1) / 2,), C = .c); "
+            f".full() gives the full tensors, or read the entries as features.encoders' sequence encoders do")
+
     def full(self):
         """The tensors ``lead + (C, C)`` (a gather; jax or numpy, as the entries are)."""
         expand = triangle_expand(self.c)

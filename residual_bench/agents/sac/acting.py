@@ -100,7 +100,11 @@ def replay_layout(observation_spec, float16=False):
     """Replay storage hints for an observation spec: the RG tensor blocks
     (``rg2d``, ``rg2d_seq``) as upper triangles, ``rg2d_seq`` as shared frames,
     and with ``float16`` every block of two or more dimensions at half precision.
-    All but float16 are exact (see ``residual_bench.agents.replay``)."""
+    All but float16 are exact (see ``residual_bench.agents.replay``). An encoder
+    given to :class:`SACAgent` therefore meets ``rg2d_seq`` in the learner's
+    updates as :class:`~residual_bench.agents.replay.Triangles` (its frames' upper
+    triangles; ``.full()`` expands them) and in acting as the env's full tensors;
+    the built-in encoders (``features.encoders``) read both."""
     if not isinstance(observation_spec, dict):
         return {}
     shapes = {k: tuple(getattr(v, "shape", ())) for k, v in observation_spec.items()}
