@@ -97,10 +97,15 @@ def _leaf_name(path):
     return jax.tree_util.keystr(path) or "<root>"
 
 
+def _hash_header(h, dtype, shape):
+    """Feed an array's dtype and shape to hash ``h`` (what precedes its bytes)."""
+    h.update(f"{np.dtype(dtype).str}{tuple(int(v) for v in shape)}".encode())
+
+
 def _hash_array(h, a):
     """Feed array ``a`` to hash ``h``: its dtype and shape, then its bytes (C order)."""
     a = np.ascontiguousarray(a)
-    h.update(f"{a.dtype.str}{a.shape}".encode())
+    _hash_header(h, a.dtype, a.shape)
     h.update(a.tobytes())
 
 
@@ -265,20 +270,20 @@ class _Leaf:
             self.enc_shape = (self.seq_len,)
             self.frame_enc_shape = self.frame_shape
             if self.frame_tri:
-                c = shape[-1]
-                self.c = c
-                self.iu, self.ju = np.triu_indices(c)
-                self.expand = triangle_expand(c)
+                self._triangles(shape[-1])
                 self.frame_enc_shape = shape[1:-2] + (self.iu.size,)
         elif self.kind == "tri":
-            c = shape[-1]
-            self.c = c
+            self._triangles(shape[-1])
             self.lead = shape[:-2]
-            self.iu, self.ju = np.triu_indices(c)
-            self.expand = triangle_expand(c)
             self.enc_shape = (self.iu.size,) + self.lead
         else:
             self.enc_shape = shape
+
+    def _triangles(self, c):
+        """The index tables of a C x C upper triangle: ``iu, ju`` to encode, ``expand`` to decode."""
+        self.c = c
+        self.iu, self.ju = np.triu_indices(c)
+        self.expand = triangle_expand(c)
 
     # -- encoding one observation leaf -------------------------------------------
     def cast(self, x):
@@ -632,7 +637,7 @@ class ReplayBuffer:
         if not lf.frame_tri:
             _hash_array(h, data)
             return
-        h.update(f"{data.dtype.str}{tuple(int(v) for v in (data.shape[0],) + lf.frame_shape)}".encode())
+        _hash_header(h, data.dtype, (data.shape[0],) + lf.frame_shape)
         for s in range(0, data.shape[0], 1024):
             h.update(np.ascontiguousarray(lf.expand_frames(data[s:s + 1024])).tobytes())
 
