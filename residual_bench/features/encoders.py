@@ -201,6 +201,12 @@ def fold_triangles(kernel, c, axis):
     return jnp.moveaxis(folded, -1, axis)
 
 
+def _flat_triangles(x: Triangles):
+    """``Triangles (..., L, C (C+1)/2)`` -> their entries flat ``(..., L C (C+1)/2)``, and
+    the size ``L C C`` of the flat full tensors a dense layer's kernel is shaped for."""
+    return x.entries.reshape(x.lead[:-1] + (-1,)), x.entries.shape[-2] * x.c * x.c
+
+
 class TriangleDense(nn.Module):
     """``nn.Dense`` over flat ``(L, C, C)`` tensors (its parameters: kernel ``(L C C,
     features)``, bias), applied to their :class:`Triangles` entries ``(..., L, C (C + 1)
@@ -213,10 +219,8 @@ class TriangleDense(nn.Module):
 
     @nn.compact
     def __call__(self, x: Triangles):
-        e = x.entries
-        e = e.reshape(e.shape[:-2] + (-1,))
-        frames = x.entries.shape[-2]
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (frames * x.c * x.c, self.features))
+        e, size = _flat_triangles(x)
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (size, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         folded = fold_triangles(kernel, x.c, axis=0)
         return self.dot_general(e, folded, (((e.ndim - 1,), (0,)), ((), ()))) + bias
@@ -272,11 +276,8 @@ class DenseT(nn.Module):
         """``x (..., in)``, or :class:`Triangles` ``(..., L, C (C+1)/2)`` of flat ``(L, C, C)``
         inputs (the kernel stays ``(features, L C C)``; :func:`fold_triangles`)."""
         if isinstance(x, Triangles):
-            e = x.entries.reshape(x.lead[:-1] + (-1,))
-            size = x.entries.shape[-2] * x.c * x.c
-            kernel = self.param("kernel", _fan_in_init(-1), (self.features, size))
-            kernel = fold_triangles(kernel, x.c, axis=1)
-            x = e
+            c, (x, size) = x.c, _flat_triangles(x)
+            kernel = fold_triangles(self.param("kernel", _fan_in_init(-1), (self.features, size)), c, axis=1)
         else:
             kernel = self.param("kernel", _fan_in_init(-1), (self.features, x.shape[-1]))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
