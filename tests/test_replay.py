@@ -227,27 +227,24 @@ def test_in_place_mutation_after_add_does_not_leak():
     _assert_same(buf.sample(40), ref.sample(40))
 
 
-def test_symmetric_leaf_that_is_not_symmetric_is_stored_in_full():
-    ref, buf = NaiveReplay(6, seed=2), ReplayBuffer(6, seed=2, **LAYOUT)
-    tr = stream(5, 20)
-    for i, x in enumerate(tr):
-        if i == 11:
-            x[4]["rg2d"] = x[4]["rg2d"] + np.triu(np.ones((C, C)), 1)
-            with pytest.warns(RuntimeWarning, match="not symmetric"):
-                buf.add(*x)
-        else:
-            buf.add(*x)
-        ref.add(*x)
-    _assert_same(buf.sample(30), ref.sample(30))
+# (capacity and seed, stream, the transition whose next observation is made not symmetric)
+NOT_SYMMETRIC = {"rg2d": (6, 2, dict(seed=5, n=20), 11), "rg2d_seq": (7, 3, dict(seed=10, n=24, stride=1), 13)}
 
 
-def test_sequence_frame_that_is_not_symmetric_stores_the_frames_in_full():
-    ref, buf = NaiveReplay(7, seed=3), ReplayBuffer(7, seed=3, **LAYOUT)
-    tr = stream(10, 24, stride=1)
-    for i, x in enumerate(tr):
-        if i == 13:
-            x[4]["rg2d_seq"] = x[4]["rg2d_seq"].copy()
-            x[4]["rg2d_seq"][-1] += np.triu(np.ones((C, C)), 1)
+@pytest.mark.parametrize("leaf", sorted(NOT_SYMMETRIC))
+def test_a_tensor_that_is_not_symmetric_is_stored_in_full(leaf):
+    """A symmetric leaf, or a sequence's new frame, that is not symmetric: the buffer warns,
+    keeps that leaf (its frames) in full from then on, and returns exactly what was added."""
+    cap, seed, stream_args, at = NOT_SYMMETRIC[leaf]
+    ref, buf = NaiveReplay(cap, seed=seed), ReplayBuffer(cap, seed=seed, **LAYOUT)
+    for i, x in enumerate(stream(**stream_args)):
+        if i == at:
+            bad = x[4][leaf].copy()
+            if leaf == "rg2d_seq":
+                bad[-1] += np.triu(np.ones((C, C)), 1)        # the sequence's newest frame
+            else:
+                bad += np.triu(np.ones((C, C)), 1)
+            x[4][leaf] = bad
             with pytest.warns(RuntimeWarning, match="not symmetric"):
                 buf.add(*x)
         else:
