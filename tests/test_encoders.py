@@ -276,6 +276,24 @@ def test_fold_triangles_gives_each_entry_both_weights():
     np.testing.assert_array_equal(np.asarray(E.fold_triangles(w.T, c, axis=0)), folded.T)
 
 
+def test_fold_triangles_gradient_is_the_plain_folds_bit_for_bit():
+    """The fold's backward pass is a gather written by hand; it must be the gradient
+    that autodiff of the plain gather-and-add gives (the scatter-add it replaces)."""
+    c, rng = 5, np.random.default_rng(4)
+    w = jnp.asarray(rng.standard_normal((3, 2 * c * c)), jnp.float32)
+    iu, ju = np.triu_indices(c)
+
+    def plain(w):
+        full = w.reshape(3, 2, c * c)
+        return (full[..., iu * c + ju] + jnp.where(iu != ju, full[..., ju * c + iu], 0.0)).reshape(3, -1)
+
+    g = jnp.asarray(rng.standard_normal((3, 2 * iu.size)), jnp.float32)
+    for axis, (ww, gg) in ((1, (w, g)), (0, (w.T, g.T))):
+        want = jax.vjp(plain, w)[1](g)[0]
+        got = jax.jit(lambda w, g: jax.vjp(lambda v: E.fold_triangles(v, c, axis=axis), w)[1](g)[0])(ww, gg)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want if axis == 1 else want.T))
+
+
 def test_sac_update_on_triangle_frames_matches_the_update_on_full_frames(monkeypatch):
     """The replay hands the learner its sequence frames as triangles; two agents of one seed,
     one whose replay keeps the frames in full, reach the same parameters (float32 rounding)."""

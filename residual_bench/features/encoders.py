@@ -116,7 +116,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from residual_bench.agents.replay import Triangles
+from residual_bench.agents.replay import Triangles, triangle_expand
 
 FLAT_KEYS = ("observation", "expert_action", "features")
 TENSOR_KEYS = ("rg2d", "rg2d_seq")
@@ -192,13 +192,35 @@ def fold_triangles(kernel, c, axis):
     both) and that of (i, i) is ``w[l, i, i]``. For a symmetric ``x``, ``x . w`` over
     the full tensor equals ``triangles(x) . fold(w)`` up to float32 rounding (the sums
     run in another order); the gradient with respect to ``w`` is the same function.
+    Its backward pass is a gather (the gradient of ``w[l, i, j]`` is the folded
+    gradient of entry (min(i, j), max(i, j))), not the scatter-add XLA would make of
+    the forward pass's gather: the same values, several times faster on XLA:CPU.
     """
-    iu, ju = np.triu_indices(c)
     w = jnp.moveaxis(kernel, axis, -1)
+    folded = _fold_last(w, c)
+    return jnp.moveaxis(folded, -1, axis)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
+def _fold_last(w, c):
+    """:func:`fold_triangles` over ``w``'s last axis."""
+    iu, ju = np.triu_indices(c)
     w = w.reshape(w.shape[:-1] + (-1, c * c))
     folded = w[..., iu * c + ju] + jnp.where(iu != ju, w[..., ju * c + iu], 0.0)
-    folded = folded.reshape(folded.shape[:-2] + (-1,))
-    return jnp.moveaxis(folded, -1, axis)
+    return folded.reshape(folded.shape[:-2] + (-1,))
+
+
+def _fold_last_fwd(w, c):
+    return _fold_last(w, c), None
+
+
+def _fold_last_bwd(c, _, g):
+    g = g.reshape(g.shape[:-1] + (-1, c * (c + 1) // 2))
+    d_w = g[..., triangle_expand(c)]
+    return (d_w.reshape(d_w.shape[:-2] + (-1,)),)
+
+
+_fold_last.defvjp(_fold_last_fwd, _fold_last_bwd)
 
 
 def _flat_triangles(x: Triangles):
