@@ -15,6 +15,8 @@ the encoder ``make_encoder`` gives it (as ``protocol.core.train_residual`` build
   action_rg2d_seq mix          + the (S, K, C, C) sequence, default per-step embedding + temporal mixing
   ... (full frames)            the same encoder with the replay keeping the sequence's frames in full
                                (the layout before 2026-12-25: batches of full frames, not triangles)
+  ... (two reads)              the same encoder, but the policy and the critics each apply their own to
+                               every batch (the learner before its shared reads: networks.encode_pair)
 
 Two per-training-step costs of each agent are timed:
 
@@ -78,7 +80,7 @@ from residual_bench.agents.replay import Triangles  # noqa: E402
 from residual_bench.agents.sac import SACAgent  # noqa: E402
 from residual_bench.agents.sac import acting  # noqa: E402
 from residual_bench.features import RepresentationEnv  # noqa: E402
-from residual_bench.features.encoders import FLAT_KEYS, RGBiLSTM, make_encoder  # noqa: E402
+from residual_bench.features.encoders import FLAT_KEYS, RepresentationEncoder, RGBiLSTM, make_encoder  # noqa: E402
 from residual_bench.protocol.core import residual_config  # noqa: E402
 
 TENSOR_KEYS = ("rg2d", "rg2d_seq")
@@ -141,16 +143,37 @@ def _full_frames_layout(observation_spec, float16=False):
 _replay_layout = acting.replay_layout
 
 
+class _CriticsOwn(RepresentationEncoder):
+    """:class:`RepresentationEncoder` under another class: unequal to the policy's, so the
+    learner does not share its reads (``networks.shared_encoder``)."""
+
+
+def two_reads(factory):
+    """``factory``, its encoder applied by the policy and by the critics each on its own
+    (the learner before 2026-12-25's shared reads: every network reads every batch)."""
+    def make(spec):
+        return factory(spec)
+    make.critic_encoder = lambda spec: _CriticsOwn(**{f: getattr(factory(spec), f)
+                                                     for f in ("keys", "rg2d", "rg2d_seq")})
+    return make
+
+
 # (label, representation, encoder factory, goal in x raw, v1?, floor?)
 VARIANTS = (
     ("raw", "raw", make_encoder, None, False, False),
     ("action_rg", "action_rg", make_encoder, 2.0, False, False),
     ("action_rg2d_full conv (v1)", "action_rg2d_full", lambda s: make_encoder(s, kind="conv"), None, True, False),
+    ("action_rg2d_full conv (two reads)", "action_rg2d_full", two_reads(lambda s: make_encoder(s, kind="conv")),
+     None, True, False),
     ("action_rg2d_full band", "action_rg2d_full", make_encoder, 2.0, False, False),
+    ("action_rg2d_full band (two reads)", "action_rg2d_full", two_reads(make_encoder), None, False, False),
     ("action_rg2d_full read floor", "action_rg2d_full", read_only, None, False, True),
     ("action_rg2d_seq bilstm (v1)", "action_rg2d_seq", lambda s: make_encoder(s, kind="conv"), None, True, False),
     ("action_rg2d_seq bilstm x^T g", "action_rg2d_seq", plain_grad_bilstm, None, True, False),
+    ("action_rg2d_seq bilstm (two reads)", "action_rg2d_seq", two_reads(lambda s: make_encoder(s, kind="conv")),
+     None, True, False),
     ("action_rg2d_seq mix", "action_rg2d_seq", make_encoder, 3.0, False, False),
+    ("action_rg2d_seq mix (two reads)", "action_rg2d_seq", two_reads(make_encoder), None, False, False),
     ("action_rg2d_seq mix (full frames)", "action_rg2d_seq", full_frames(make_encoder), None, False, False),
     ("action_rg2d_seq bilstm (full frames)", "action_rg2d_seq", full_frames(lambda s: make_encoder(s, kind="conv")),
      None, True, False),
@@ -197,7 +220,9 @@ class Case:
         if getattr(encoder_factory, "full_frames", False):
             acting.replay_layout = _full_frames_layout
         try:
-            self.agent = SACAgent(spec, config, seed=seed, encoder=encoder_factory(self.obs_spec))
+            critic = getattr(encoder_factory, "critic_encoder", None)
+            self.agent = SACAgent(spec, config, seed=seed, encoder=encoder_factory(self.obs_spec),
+                                  critic_encoder=critic(self.obs_spec) if critic else None)
         finally:
             acting.replay_layout = _replay_layout
         rng = np.random.default_rng(seed)

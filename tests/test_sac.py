@@ -334,6 +334,81 @@ def test_compact_replay_trains_bit_identically_to_full_batches():
     assert _leaves_equal(a.learner.state, b.learner.state)
 
 
+def test_a_shared_encoder_reads_each_batch_once_with_the_values_of_two_reads(monkeypatch):
+    """Where the policy and the critics share an encoder with parameters (the RG tensor
+    encoders), the update applies it once per batch for both parameter sets
+    (networks.encode_pair: observations for policy and critic, next observations for
+    policy and target critic) instead of once per network; the losses, the new
+    parameters and the acted action are those of the two halves that read it
+    separately, up to float32 rounding."""
+    from residual_bench.agents.sac import learning
+
+    agent = _rg_agent(seed=2)
+    calls = []
+    real = nets.encode_pair
+    monkeypatch.setattr(nets, "encode_pair", lambda *a: calls.append(1) or real(*a))
+    _, update = learning.make_update(agent.networks, SMALL, agent.learner.target_entropy)
+    policy_step, critic_step, fused_step = learning.make_pipelined_update(
+        agent.networks, SMALL, agent.learner.target_entropy)
+    batch = jax.device_put(agent.replay.sample(SMALL.batch_size))
+    state = agent.learner.state
+    joint, m_joint = jax.jit(update)(state, batch)
+    assert len(calls) == 2                       # one shared read of each observation batch
+    pol, k_critic, m_pol, _, _ = policy_step(state, batch, None, None)
+    cri, m_cri = critic_step(state, batch, k_critic)
+    halves, m_halves = learning._merge(pol, cri, m_pol, m_cri)
+    assert len(calls) == 2                       # the halves read it themselves
+    for k in m_joint:
+        np.testing.assert_allclose(float(m_joint[k]), float(m_halves[k]), rtol=1e-5, atol=1e-6, err_msg=k)
+    for a, b in zip(jax.tree_util.tree_leaves(joint), jax.tree_util.tree_leaves(halves)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    obs = jax.tree_util.tree_map(lambda x: x[0], batch.observation)
+    fused, _, a_fused, _ = fused_step(state, batch, obs, jax.random.PRNGKey(5))
+    assert _leaves_equal(fused, joint)            # the agent's fused program is the update
+    _, _, _, a_half, _ = policy_step(state, batch, obs, jax.random.PRNGKey(5))
+    np.testing.assert_allclose(np.asarray(a_fused), np.asarray(a_half), rtol=1e-5, atol=1e-6)
+
+
+def test_only_encoders_that_allow_it_share_their_reads():
+    """The v1 CNN's convolutions vmapped over two kernels run ~3x slower on XLA:CPU, so an
+    ``rg2d`` block encoded by it keeps one read per network; a custom encoder shares only
+    if it says so (``shares_reads``)."""
+    from residual_bench.features.encoders import make_encoder
+
+    obs_spec = {"observation": specs.Array((5,), np.float32, "observation"),
+                "rg2d": specs.Array((2, 6, 6), np.float32, "rg2d")}
+    dummy = {k: jnp.zeros((1,) + s.shape, jnp.float32) for k, s in obs_spec.items()}
+
+    class Custom(nn.Module):
+        @nn.compact
+        def __call__(self, obs):
+            return nn.Dense(3)(obs["rg2d"].reshape(obs["rg2d"].shape[0], -1))
+
+    for encoder, shared in ((make_encoder(obs_spec), True), (make_encoder(obs_spec, kind="conv"), False),
+                            (make_encoder(obs_spec, rg2d_seq="bilstm"), True), (Custom(), False)):
+        networks = SACNetworks(2, SMALL, encoder)
+        p, q = networks.init(jax.random.PRNGKey(0), dummy)
+        assert (nets.shared_encoder(networks, p, q) is encoder) == shared, encoder
+
+
+def test_the_raw_update_still_runs_as_two_halves_bit_for_bit():
+    """No parameterised encoder (the flat representations): the update is the two halves
+    themselves, so every checkpoint made before the shared reads trains on the same."""
+    from residual_bench.agents.sac import learning
+
+    _, agent = _filled_agent(seed=4, steps=240)
+    assert nets.shared_encoder(agent.networks, agent.learner.state.policy_params,
+                               agent.learner.state.q_params) is None
+    _, update = learning.make_update(agent.networks, SMALL, agent.learner.target_entropy)
+    policy_step, critic_step, _ = learning.make_pipelined_update(agent.networks, SMALL, agent.learner.target_entropy)
+    batch = jax.device_put(agent.replay.sample(SMALL.batch_size))
+    state = agent.learner.state
+    pol, k_critic, m_pol, _, _ = policy_step(state, batch, None, None)
+    cri, m_cri = critic_step(state, batch, k_critic)
+    halves, _ = learning._merge(pol, cri, m_pol, m_cri)
+    assert _leaves_equal(jax.jit(update)(state, batch)[0], halves)
+
+
 @pytest.mark.parametrize("pipeline", ["split", "fused"])
 def test_pipelined_update_and_act_equal_sequential_training(pipeline):
     # SACAgent.update computes the next action inside the policy half of the

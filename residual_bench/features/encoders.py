@@ -401,6 +401,15 @@ class RepresentationEncoder(nn.Module):
     rg2d: str = RG2D_KINDS[0]
     rg2d_seq: str = RG2D_SEQ_KINDS[0]
 
+    @property
+    def shares_reads(self):
+        """Whether the learner may apply this encoder to two parameter sets in one
+        program (``agents.sac.networks.encode_pair``: ``jax.vmap`` over the
+        parameters, each wide first layer one matmul for both): true unless the v1
+        CNN encodes ``rg2d``, whose convolutions, vmapped over their kernels, ran ~3x
+        slower on XLA:CPU (``benchmarks/encoder_speed.py``, ``(two reads)`` rows)."""
+        return not ("rg2d" in self.keys and self.rg2d == "conv")
+
     @nn.compact
     def __call__(self, obs):
         parts = []

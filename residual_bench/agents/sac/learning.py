@@ -33,50 +33,48 @@ class TrainingState(NamedTuple):
 
 
 def _parts(networks, config, target_entropy):
-    """The SAC update in two halves that together are exactly ``update``.
+    """The SAC update in two halves, and both at once.
 
     ``policy_part(state, batch)``: temperature and actor steps (and the new
     key and step count); ``critic_part(state, batch, k_critic)``: critic step and
     Polyak averaging. Both read only the *pre-update* ``state`` (as Acme's
     update does), so they are independent given ``k_critic``.
+    ``both_parts(state, batch)``: their results in one, the update's form.
     """
     policy, critic = networks.policy, networks.critic
     opt_p = optax.adam(config.learning_rate)
     opt_q = optax.adam(config.critic_learning_rate or config.learning_rate)
     opt_a = optax.adam(config.temperature_learning_rate or config.learning_rate)
 
-    def alpha_loss(log_alpha, policy_params, obs, key):
-        loc, scale = policy.apply(policy_params, obs)
+    # ``f*``: the encoder's outputs for the observations, when computed outside the
+    # networks (``joint_losses``); None: each network applies its own encoder
+    def alpha_loss(log_alpha, policy_params, obs, key, f_p=None):
+        loc, scale = policy.apply(policy_params, obs, f_p)
         _, log_prob = nets.sample_and_log_prob(loc, scale, key)
         return jnp.mean(jnp.exp(log_alpha) * jax.lax.stop_gradient(-log_prob - target_entropy))
 
-    def critic_loss(q_params, policy_params, target_q_params, alpha, batch, key):
-        q = critic.apply(q_params, batch.observation, batch.action)
-        loc, scale = policy.apply(policy_params, batch.next_observation)
+    def critic_loss(q_params, policy_params, target_q_params, alpha, batch, key, f_q=None, f_pn=None, f_tn=None):
+        q = critic.apply(q_params, batch.observation, batch.action, f_q)
+        loc, scale = policy.apply(policy_params, batch.next_observation, f_pn)
         next_a, next_logp = nets.sample_and_log_prob(loc, scale, key)
-        next_q = critic.apply(target_q_params, batch.next_observation, next_a)
+        next_q = critic.apply(target_q_params, batch.next_observation, next_a, f_tn)
         next_v = jnp.min(next_q, axis=-1) - alpha * next_logp
         target = jax.lax.stop_gradient(
             batch.reward * config.reward_scale + batch.discount * config.discount * next_v)
         err = q - target[:, None]
         return 0.5 * jnp.mean(jnp.square(err)), jnp.mean(q)
 
-    def actor_loss(policy_params, q_params, alpha, obs, key):
-        loc, scale = policy.apply(policy_params, obs)
+    def actor_loss(policy_params, q_params, alpha, obs, key, f_p=None, f_q=None):
+        loc, scale = policy.apply(policy_params, obs, f_p)
         a, logp = nets.sample_and_log_prob(loc, scale, key)
-        q = jnp.min(critic.apply(q_params, obs, a), axis=-1)
+        q = jnp.min(critic.apply(q_params, obs, a, f_q), axis=-1)
         loss = jnp.mean(alpha * logp - q)
         if config.delta_l2 > 0:    # an L2 penalty on the residual action
             loss = loss + config.delta_l2 * jnp.mean(jnp.sum(jnp.square(a), axis=-1))
         return loss, -jnp.mean(logp)
 
-    def policy_part(state: TrainingState, batch):
-        key, k_alpha, k_critic, k_actor = jax.random.split(state.key, 4)
-        alpha = jnp.exp(state.log_alpha)
-        a_loss, a_grad = jax.value_and_grad(alpha_loss)(state.log_alpha, state.policy_params,
-                                                        batch.observation, k_alpha)
-        (p_loss, entropy), p_grad = jax.value_and_grad(actor_loss, has_aux=True)(
-            state.policy_params, state.q_params, alpha, batch.observation, k_actor)
+    def policy_apply(state: TrainingState, key, a_grad, p_grad, metrics):
+        """The temperature and actor optimiser steps, given their gradients."""
         upd, alpha_opt = opt_a.update(a_grad, state.alpha_opt)
         log_alpha = optax.apply_updates(state.log_alpha, upd)
         upd, policy_opt = opt_p.update(p_grad, state.policy_opt)
@@ -88,19 +86,76 @@ def _parts(networks, config, target_entropy):
             learned = jax.tree_util.tree_map(lambda new, old: jnp.where(frozen, old, new), learned,
                                              dict(policy_params=state.policy_params, log_alpha=state.log_alpha,
                                                   policy_opt=state.policy_opt, alpha_opt=state.alpha_opt))
-        out = dict(learned, key=key, steps=state.steps + 1)
+        return dict(learned, key=key, steps=state.steps + 1), metrics
+
+    def critic_apply(state: TrainingState, c_grad, metrics):
+        """The critic optimiser step and Polyak averaging, given the critic gradient."""
+        upd, q_opt = opt_q.update(c_grad, state.q_opt)
+        q_params = optax.apply_updates(state.q_params, upd)
+        target = optax.incremental_update(q_params, state.target_q_params, config.tau)
+        return dict(q_params=q_params, target_q_params=target, q_opt=q_opt), metrics
+
+    def policy_part(state: TrainingState, batch):
+        key, k_alpha, k_critic, k_actor = jax.random.split(state.key, 4)
+        alpha = jnp.exp(state.log_alpha)
+        a_loss, a_grad = jax.value_and_grad(alpha_loss)(state.log_alpha, state.policy_params,
+                                                        batch.observation, k_alpha)
+        (p_loss, entropy), p_grad = jax.value_and_grad(actor_loss, has_aux=True)(
+            state.policy_params, state.q_params, alpha, batch.observation, k_actor)
         metrics = {"actor_loss": p_loss, "alpha_loss": a_loss, "alpha": alpha, "entropy": entropy}
+        out, metrics = policy_apply(state, key, a_grad, p_grad, metrics)
         return out, k_critic, metrics
 
     def critic_part(state: TrainingState, batch, k_critic):
         alpha = jnp.exp(state.log_alpha)
         (c_loss, q_mean), c_grad = jax.value_and_grad(critic_loss, has_aux=True)(
             state.q_params, state.policy_params, state.target_q_params, alpha, batch, k_critic)
-        upd, q_opt = opt_q.update(c_grad, state.q_opt)
-        q_params = optax.apply_updates(state.q_params, upd)
-        target = optax.incremental_update(q_params, state.target_q_params, config.tau)
-        return dict(q_params=q_params, target_q_params=target, q_opt=q_opt), \
+        return critic_apply(state, c_grad, {"critic_loss": c_loss, "q_mean": q_mean})
+
+    def joint_losses(encoder, state: TrainingState, batch, keys):
+        """The gradients of ``alpha_loss``, ``actor_loss`` and ``critic_loss`` as one
+        gradient of their sum over (log_alpha, policy, critic parameters), each loss
+        seeing the others' parameters through ``stop_gradient`` (so each gradient is
+        its own loss's), with the shared encoder applied once per batch for two
+        parameter sets (:func:`networks.encode_pair`): observations for policy and
+        critic, next observations for policy and target critic."""
+        k_alpha, k_critic, k_actor = keys
+        alpha = jnp.exp(state.log_alpha)
+        sg = jax.lax.stop_gradient
+        obs = batch.observation
+
+        def loss(log_alpha, policy_params, q_params):
+            enc = lambda params: params["params"]["encoder"]
+            f_p, f_q = nets.encode_pair(encoder, enc(policy_params), enc(q_params), obs)
+            f_pn, f_tn = sg(nets.encode_pair(encoder, enc(policy_params), enc(state.target_q_params),
+                                             batch.next_observation))
+            a_loss = alpha_loss(log_alpha, sg(policy_params), obs, k_alpha, sg(f_p))
+            p_loss, entropy = actor_loss(policy_params, sg(q_params), alpha, obs, k_actor, f_p, sg(f_q))
+            c_loss, q_mean = critic_loss(q_params, sg(policy_params), state.target_q_params, alpha, batch,
+                                         k_critic, f_q, f_pn, f_tn)
+            return a_loss + p_loss + c_loss, (a_loss, p_loss, entropy, c_loss, q_mean)
+
+        (_, (a_loss, p_loss, entropy, c_loss, q_mean)), grads = jax.value_and_grad(
+            loss, argnums=(0, 1, 2), has_aux=True)(state.log_alpha, state.policy_params, state.q_params)
+        return grads, {"actor_loss": p_loss, "alpha_loss": a_loss, "alpha": alpha, "entropy": entropy}, \
             {"critic_loss": c_loss, "q_mean": q_mean}
+
+    def both_parts(state: TrainingState, batch):
+        """``policy_part`` and ``critic_part`` of one update: ``(pol, cri, mp, mc)``.
+        Where the policy and the critics share a parameterised encoder, one joint
+        gradient (:func:`joint_losses`) reads each batch once for both; the values
+        are the two parts' up to float32 rounding. Otherwise the two parts as they
+        are (bit for bit)."""
+        encoder = nets.shared_encoder(networks, state.policy_params, state.q_params)
+        if encoder is None:
+            pol, k_critic, mp = policy_part(state, batch)
+            cri, mc = critic_part(state, batch, k_critic)
+            return pol, cri, mp, mc
+        key, k_alpha, k_critic, k_actor = jax.random.split(state.key, 4)
+        (a_grad, p_grad, c_grad), mp, mc = joint_losses(encoder, state, batch, (k_alpha, k_critic, k_actor))
+        pol, mp = policy_apply(state, key, a_grad, p_grad, mp)
+        cri, mc = critic_apply(state, c_grad, mc)
+        return pol, cri, mp, mc
 
     def init(key, dummy_obs):
         k_net, key = jax.random.split(key)
@@ -109,7 +164,7 @@ def _parts(networks, config, target_entropy):
         return TrainingState(p, q, q, log_alpha, opt_p.init(p), opt_q.init(q), opt_a.init(log_alpha),
                              key, jnp.zeros((), jnp.int32))
 
-    return init, policy_part, critic_part
+    return init, policy_part, critic_part, both_parts
 
 
 _METRIC_ORDER = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "entropy", "q_mean")
@@ -124,12 +179,10 @@ def _merge(pol, cri, mp, mc):
 
 def make_update(networks, config, target_entropy):
     """``(init, update)``: ``update(state, batch) -> (state, metrics)``, one SAC step."""
-    init, policy_part, critic_part = _parts(networks, config, target_entropy)
+    init, _, _, both_parts = _parts(networks, config, target_entropy)
 
     def update(state: TrainingState, batch):
-        pol, k_critic, mp = policy_part(state, batch)
-        cri, mc = critic_part(state, batch, k_critic)
-        return _merge(pol, cri, mp, mc)
+        return _merge(*both_parts(state, batch))
 
     return init, update
 
@@ -144,29 +197,37 @@ def make_pipelined_update(networks, config, target_entropy, decoder=None):
     Dispatched in that order, the action comes back while the critic step is
     still running, so stepping the environment overlaps it. ``decoder``
     (a replay :class:`BatchDecoder` or None) decodes compact batches in both.
-    Bit-identical to ``update`` on CPU (tested).
+    ``fused_step`` is ``update`` and the action in one program.
+
+    Bit-identical to ``update`` on CPU (tested) where the policy and the critics
+    share no parameterised encoder. Where they do, ``update`` and ``fused_step``
+    read each batch once for both (``_parts``' ``both_parts``), the two halves
+    each read it themselves: the same values up to float32 rounding.
     """
-    _, policy_part, critic_part = _parts(networks, config, target_entropy)
+    _, policy_part, critic_part, both_parts = _parts(networks, config, target_entropy)
     decode = decoder if decoder is not None and not decoder.identity else (lambda b: b)
     policy = networks.policy
+
+    def act(policy_params, act_obs, act_key):
+        loc, scale = policy.apply(policy_params, jax.tree_util.tree_map(lambda x: x[None], act_obs))
+        act_key, sub = jax.random.split(act_key)
+        a, _ = nets.sample_and_log_prob(loc, scale, sub)
+        return a[0], act_key
 
     def policy_step(state, batch, act_obs, act_key):
         pol, k_critic, mp = policy_part(state, decode(batch))
         if act_obs is None:
             return pol, k_critic, mp, None, None
-        loc, scale = policy.apply(pol["policy_params"], jax.tree_util.tree_map(lambda x: x[None], act_obs))
-        act_key, sub = jax.random.split(act_key)
-        a, _ = nets.sample_and_log_prob(loc, scale, sub)
-        return pol, k_critic, mp, a[0], act_key
+        return pol, k_critic, mp, *act(pol["policy_params"], act_obs, act_key)
 
     def critic_step(state, batch, k_critic):
         return critic_part(state, decode(batch), k_critic)
 
     def fused_step(state, batch, act_obs, act_key):
-        pol, k_critic, mp, a, act_key = policy_step(state, batch, act_obs, act_key)
-        cri, mc = critic_step(state, batch, k_critic)
-        new, metrics = _merge(pol, cri, mp, mc)
-        return new, metrics, a, act_key
+        new, metrics = _merge(*both_parts(state, decode(batch)))
+        if act_obs is None:
+            return new, metrics, None, None
+        return new, metrics, *act(new.policy_params, act_obs, act_key)
 
     return jax.jit(policy_step), jax.jit(critic_step), jax.jit(fused_step)
 

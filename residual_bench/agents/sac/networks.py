@@ -17,6 +17,7 @@ from typing import Optional, Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 import tensorflow_probability.substrates.jax as tfp
 
 tfd = tfp.distributions
@@ -75,8 +76,10 @@ class Policy(nn.Module):
     min_scale: float = 1e-3
 
     @nn.compact
-    def __call__(self, obs):
-        h = MLP(self.hidden_sizes)(self.encoder(obs))
+    def __call__(self, obs, features=None):
+        """``features``: the encoder's output for ``obs``, computed elsewhere (the learner's
+        shared reads, :func:`encode_pair`); the encoder is then not applied."""
+        h = MLP(self.hidden_sizes)(self.encoder(obs) if features is None else features)
         init = (nn.initializers.zeros if self.zero_init_last
                 else nn.initializers.variance_scaling(1.0, "fan_in", "uniform"))
         loc = nn.Dense(self.action_dim, kernel_init=init)(h)
@@ -90,11 +93,42 @@ class DoubleCritic(nn.Module):
     layer_norm: bool = False
 
     @nn.compact
-    def __call__(self, obs, action):
-        x = jnp.concatenate([self.encoder(obs), action.astype(jnp.float32)], axis=-1)
+    def __call__(self, obs, action, features=None):
+        """``features``: as :class:`Policy`'s."""
+        x = jnp.concatenate([self.encoder(obs) if features is None else features,
+                             action.astype(jnp.float32)], axis=-1)
         q1 = nn.Dense(1)(MLP(self.hidden_sizes, self.layer_norm, name="q1")(x))
         q2 = nn.Dense(1)(MLP(self.hidden_sizes, self.layer_norm, name="q2")(x))
         return jnp.concatenate([q1, q2], axis=-1)  # (..., 2)
+
+
+def shared_encoder(networks, policy_params, q_params):
+    """The encoder module of both the policy and the critics, when they share one
+    (equal modules) that allows it (its ``shares_reads``; an encoder without the
+    attribute does not) and it has parameters of the same shapes in both; else None.
+    The learner then reads each observation batch once for both (:func:`encode_pair`)."""
+    enc = networks.policy.encoder
+    if enc != networks.critic.encoder or not getattr(enc, "shares_reads", False):
+        return None
+    p, q = (params.get("params", {}).get("encoder") for params in (policy_params, q_params))
+    if not p or not q:          # e.g. FlatEncoder: nothing to read twice
+        return None
+    same = jax.tree_util.tree_structure(p) == jax.tree_util.tree_structure(q) and all(
+        np.shape(a) == np.shape(b) for a, b in zip(jax.tree_util.tree_leaves(p), jax.tree_util.tree_leaves(q)))
+    return enc if same else None
+
+
+def encode_pair(encoder, params_a, params_b, obs):
+    """``encoder`` applied to ``obs`` with two parameter sets (the ``"encoder"`` entries of
+    two networks' parameters), as one program over the two sets stacked (``jax.vmap``):
+    each dense layer that reads ``obs`` is then one matmul with both sets' kernels side
+    by side, and its kernel gradient one matmul too, so a wide input (an RG tensor
+    sequence) is read once where two separate applications read it twice. The values
+    are those of two applications up to float32 rounding (the sums run in another
+    order)."""
+    stacked = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), params_a, params_b)
+    out = jax.vmap(lambda p: encoder.apply({"params": p}, obs))(stacked)
+    return out[0], out[1]
 
 
 def tanh_normal(loc, scale):
