@@ -298,22 +298,24 @@ def test_same_seed_same_training_curve():
     assert not _leaves_equal(a0.learner.state.policy_params, a1.learner.state.policy_params)
 
 
-def _rg_agent(seed=0):
-    """An agent on an observation with an RG-shaped tensor block, its replay filled
+def _rg_agent(seed=0, block="rg2d", kind="fast"):
+    """An agent on an observation with an RG-shaped tensor block (``rg2d`` (2, 6, 6) or
+    ``rg2d_seq`` (3, 2, 6, 6), encoded by ``make_encoder(spec, kind)``), its replay filled
     with episodes of random symmetric tensors (no env: the replay path only)."""
     from residual_bench.agents.specs import EnvironmentSpec
     from residual_bench.features.encoders import make_encoder
 
+    shape = {"rg2d": (2, 6, 6), "rg2d_seq": (3, 2, 6, 6)}[block]
     obs_spec = {"observation": specs.Array((5,), np.float32, "observation"),
-                "rg2d": specs.Array((2, 6, 6), np.float32, "rg2d")}
+                block: specs.Array(shape, np.float32, block)}
     spec = EnvironmentSpec(obs_spec, specs.BoundedArray((2,), np.float64, -1.0, 1.0),
                            specs.Array((), np.float64), specs.BoundedArray((), np.float64, 0.0, 1.0))
-    agent = SACAgent(spec, SMALL, seed=seed, encoder=make_encoder(obs_spec))
+    agent = SACAgent(spec, SMALL, seed=seed, encoder=make_encoder(obs_spec, kind))
     rng = np.random.default_rng(seed)
 
     def obs():
-        a = rng.standard_normal((2, 6, 6))
-        return {"observation": rng.standard_normal(5), "rg2d": a + np.swapaxes(a, -1, -2)}
+        a = rng.standard_normal(shape)
+        return {"observation": rng.standard_normal(5), block: a + np.swapaxes(a, -1, -2)}
 
     o = obs()
     for t in range(SMALL.min_replay_size + 20):
@@ -334,7 +336,8 @@ def test_compact_replay_trains_bit_identically_to_full_batches():
     assert _leaves_equal(a.learner.state, b.learner.state)
 
 
-def test_a_shared_encoder_reads_each_batch_once_with_the_values_of_two_reads(monkeypatch):
+@pytest.mark.parametrize("block,kind", [("rg2d", "fast"), ("rg2d_seq", "fast"), ("rg2d_seq", "conv")])
+def test_a_shared_encoder_reads_each_batch_once_with_the_values_of_two_reads(monkeypatch, block, kind):
     """Where the policy and the critics share an encoder with parameters (the RG tensor
     encoders), the update applies it once per batch for both parameter sets
     (networks.encode_pair: observations for policy and critic, next observations for
@@ -343,14 +346,18 @@ def test_a_shared_encoder_reads_each_batch_once_with_the_values_of_two_reads(mon
     separately, up to float32 rounding."""
     from residual_bench.agents.sac import learning
 
-    agent = _rg_agent(seed=2)
+    agent = _rg_agent(seed=2, block=block, kind=kind)     # band; mix on triangle frames; the BiLSTM
     calls = []
     real = nets.encode_pair
     monkeypatch.setattr(nets, "encode_pair", lambda *a: calls.append(1) or real(*a))
-    _, update = learning.make_update(agent.networks, SMALL, agent.learner.target_entropy)
+    compact = block == "rg2d_seq"     # as the learner samples it: frames as triangles, decoded in the program
+    decode = agent.replay.decoder if compact else None
+    _, plain = learning.make_update(agent.networks, SMALL, agent.learner.target_entropy)
+    update = (lambda s, b: plain(s, decode(b))) if compact else plain
     policy_step, critic_step, fused_step = learning.make_pipelined_update(
-        agent.networks, SMALL, agent.learner.target_entropy)
-    batch = jax.device_put(agent.replay.sample(SMALL.batch_size))
+        agent.networks, SMALL, agent.learner.target_entropy, decode)
+    full = jax.device_put(agent.replay.sample(SMALL.batch_size))
+    batch = jax.device_put(agent.replay.sample_compact(SMALL.batch_size)) if compact else full
     state = agent.learner.state
     joint, m_joint = jax.jit(update)(state, batch)
     assert len(calls) == 2                       # one shared read of each observation batch
@@ -362,7 +369,7 @@ def test_a_shared_encoder_reads_each_batch_once_with_the_values_of_two_reads(mon
         np.testing.assert_allclose(float(m_joint[k]), float(m_halves[k]), rtol=1e-5, atol=1e-6, err_msg=k)
     for a, b in zip(jax.tree_util.tree_leaves(joint), jax.tree_util.tree_leaves(halves)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
-    obs = jax.tree_util.tree_map(lambda x: x[0], batch.observation)
+    obs = jax.tree_util.tree_map(lambda x: x[0], full.observation)      # acting sees full tensors
     fused, _, a_fused, _ = fused_step(state, batch, obs, jax.random.PRNGKey(5))
     assert _leaves_equal(fused, joint)            # the agent's fused program is the update
     _, _, _, a_half, _ = policy_step(state, batch, obs, jax.random.PRNGKey(5))
