@@ -290,8 +290,11 @@ class SACLearner(Learner):
 
     #: "split": two programs per update (policy half + act, then critic half), so
     #: the environment can step while the critic half runs; "fused": one program
-    #: (the whole update + act). Same numbers either way. In lockstep
-    #: (``agents.lockstep``) the fused program runs, inside the group's one.
+    #: (the whole update + act). Same numbers either way, bit for bit where the
+    #: policy and the critics share no encoder reads (``networks.shared_encoder``),
+    #: else to float32 rounding ("fused" reads each batch once for both, "split"
+    #: cannot: its halves run apart). In lockstep (``agents.lockstep``) the fused
+    #: program runs, inside the group's one.
     pipeline = "fused"
 
     def _steps(self):
