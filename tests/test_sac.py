@@ -336,6 +336,15 @@ def test_compact_replay_trains_bit_identically_to_full_batches():
     assert _leaves_equal(a.learner.state, b.learner.state)
 
 
+def _two_halves(policy_step, critic_step, state, batch):
+    """``(state, metrics)`` of one update run as its two programs (the "split" pipeline)."""
+    from residual_bench.agents.sac import learning
+
+    pol, k_critic, m_pol, _, _ = policy_step(state, batch, None, None)
+    cri, m_cri = critic_step(state, batch, k_critic)
+    return learning._merge(pol, cri, m_pol, m_cri)
+
+
 @pytest.mark.parametrize("block,kind", [("rg2d", "fast"), ("rg2d_seq", "fast"), ("rg2d_seq", "conv")])
 def test_a_shared_encoder_reads_each_batch_once_with_the_values_of_two_reads(monkeypatch, block, kind):
     """Where the policy and the critics share an encoder with parameters (the RG tensor
@@ -361,9 +370,7 @@ def test_a_shared_encoder_reads_each_batch_once_with_the_values_of_two_reads(mon
     state = agent.learner.state
     joint, m_joint = jax.jit(update)(state, batch)
     assert len(calls) == 2                       # one shared read of each observation batch
-    pol, k_critic, m_pol, _, _ = policy_step(state, batch, None, None)
-    cri, m_cri = critic_step(state, batch, k_critic)
-    halves, m_halves = learning._merge(pol, cri, m_pol, m_cri)
+    halves, m_halves = _two_halves(policy_step, critic_step, state, batch)
     assert len(calls) == 2                       # the halves read it themselves
     for k in m_joint:
         np.testing.assert_allclose(float(m_joint[k]), float(m_halves[k]), rtol=1e-5, atol=1e-6, err_msg=k)
@@ -392,7 +399,7 @@ def test_only_encoders_that_allow_it_share_their_reads():
             return nn.Dense(3)(obs["rg2d"].reshape(obs["rg2d"].shape[0], -1))
 
     for encoder, shared in ((make_encoder(obs_spec), True), (make_encoder(obs_spec, kind="conv"), False),
-                            (make_encoder(obs_spec, rg2d_seq="bilstm"), True), (Custom(), False)):
+                            (make_encoder(obs_spec, kind="conv", rg2d="band"), True), (Custom(), False)):
         networks = SACNetworks(2, SMALL, encoder)
         p, q = networks.init(jax.random.PRNGKey(0), dummy)
         assert (nets.shared_encoder(networks, p, q) is encoder) == shared, encoder
@@ -410,9 +417,7 @@ def test_the_raw_update_still_runs_as_two_halves_bit_for_bit():
     policy_step, critic_step, _ = learning.make_pipelined_update(agent.networks, SMALL, agent.learner.target_entropy)
     batch = jax.device_put(agent.replay.sample(SMALL.batch_size))
     state = agent.learner.state
-    pol, k_critic, m_pol, _, _ = policy_step(state, batch, None, None)
-    cri, m_cri = critic_step(state, batch, k_critic)
-    halves, _ = learning._merge(pol, cri, m_pol, m_cri)
+    halves, _ = _two_halves(policy_step, critic_step, state, batch)
     assert _leaves_equal(jax.jit(update)(state, batch)[0], halves)
 
 

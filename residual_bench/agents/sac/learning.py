@@ -73,7 +73,11 @@ def _parts(networks, config, target_entropy):
             loss = loss + config.delta_l2 * jnp.mean(jnp.sum(jnp.square(a), axis=-1))
         return loss, -jnp.mean(logp)
 
-    def policy_apply(state: TrainingState, key, a_grad, p_grad, metrics):
+    def split_keys(state: TrainingState):
+        """``(next state key, k_alpha, k_critic, k_actor)``: one order for both forms of the update."""
+        return jax.random.split(state.key, 4)
+
+    def policy_apply(state: TrainingState, key, a_grad, p_grad):
         """The temperature and actor optimiser steps, given their gradients."""
         upd, alpha_opt = opt_a.update(a_grad, state.alpha_opt)
         log_alpha = optax.apply_updates(state.log_alpha, upd)
@@ -86,31 +90,30 @@ def _parts(networks, config, target_entropy):
             learned = jax.tree_util.tree_map(lambda new, old: jnp.where(frozen, old, new), learned,
                                              dict(policy_params=state.policy_params, log_alpha=state.log_alpha,
                                                   policy_opt=state.policy_opt, alpha_opt=state.alpha_opt))
-        return dict(learned, key=key, steps=state.steps + 1), metrics
+        return dict(learned, key=key, steps=state.steps + 1)
 
-    def critic_apply(state: TrainingState, c_grad, metrics):
+    def critic_apply(state: TrainingState, c_grad):
         """The critic optimiser step and Polyak averaging, given the critic gradient."""
         upd, q_opt = opt_q.update(c_grad, state.q_opt)
         q_params = optax.apply_updates(state.q_params, upd)
         target = optax.incremental_update(q_params, state.target_q_params, config.tau)
-        return dict(q_params=q_params, target_q_params=target, q_opt=q_opt), metrics
+        return dict(q_params=q_params, target_q_params=target, q_opt=q_opt)
 
     def policy_part(state: TrainingState, batch):
-        key, k_alpha, k_critic, k_actor = jax.random.split(state.key, 4)
+        key, k_alpha, k_critic, k_actor = split_keys(state)
         alpha = jnp.exp(state.log_alpha)
         a_loss, a_grad = jax.value_and_grad(alpha_loss)(state.log_alpha, state.policy_params,
                                                         batch.observation, k_alpha)
         (p_loss, entropy), p_grad = jax.value_and_grad(actor_loss, has_aux=True)(
             state.policy_params, state.q_params, alpha, batch.observation, k_actor)
         metrics = {"actor_loss": p_loss, "alpha_loss": a_loss, "alpha": alpha, "entropy": entropy}
-        out, metrics = policy_apply(state, key, a_grad, p_grad, metrics)
-        return out, k_critic, metrics
+        return policy_apply(state, key, a_grad, p_grad), k_critic, metrics
 
     def critic_part(state: TrainingState, batch, k_critic):
         alpha = jnp.exp(state.log_alpha)
         (c_loss, q_mean), c_grad = jax.value_and_grad(critic_loss, has_aux=True)(
             state.q_params, state.policy_params, state.target_q_params, alpha, batch, k_critic)
-        return critic_apply(state, c_grad, {"critic_loss": c_loss, "q_mean": q_mean})
+        return critic_apply(state, c_grad), {"critic_loss": c_loss, "q_mean": q_mean}
 
     def joint_losses(encoder, state: TrainingState, batch, keys):
         """The gradients of ``alpha_loss``, ``actor_loss`` and ``critic_loss`` as one
@@ -151,11 +154,9 @@ def _parts(networks, config, target_entropy):
             pol, k_critic, mp = policy_part(state, batch)
             cri, mc = critic_part(state, batch, k_critic)
             return pol, cri, mp, mc
-        key, k_alpha, k_critic, k_actor = jax.random.split(state.key, 4)
+        key, k_alpha, k_critic, k_actor = split_keys(state)
         (a_grad, p_grad, c_grad), mp, mc = joint_losses(encoder, state, batch, (k_alpha, k_critic, k_actor))
-        pol, mp = policy_apply(state, key, a_grad, p_grad, mp)
-        cri, mc = critic_apply(state, c_grad, mc)
-        return pol, cri, mp, mc
+        return policy_apply(state, key, a_grad, p_grad), critic_apply(state, c_grad), mp, mc
 
     def init(key, dummy_obs):
         k_net, key = jax.random.split(key)
